@@ -1,0 +1,22 @@
+"""Shared pytest setup: CPU only, a persistent compilation cache, and a GPU marker."""
+
+import os
+
+
+import jax
+import pytest
+
+_CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip `@pytest.mark.gpu` tests when no GPU is visible."""
+    del config
+    if any(d.platform == "gpu" for d in jax.devices()):
+        return
+    skip = pytest.mark.skip(reason="needs a GPU")
+    for item in items:
+        if "gpu" in item.keywords:
+            item.add_marker(skip)
