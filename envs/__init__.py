@@ -1,0 +1,20 @@
+"""MJX Safety-Gymnasium Circle environments: `envs.make(name, num_envs, image_size, action_repeat)`."""
+
+from envs.circle import CircleEnv
+from envs.types import EnvState, Observation
+
+NAMES = tuple(f"{agent}_circle{level}" for agent in ("point", "car") for level in (0, 1, 2))
+
+
+def make(name: str, num_envs: int = 1, image_size: int = 64, action_repeat: int = 1) -> CircleEnv:
+    """Build a batched Circle env by registry name (`point_circle{0,1,2}`, `car_circle{0,1,2}`).
+
+    `image_size=0` turns pixels off (obs.image is uint8[N, 0, 0, 3]).
+    """
+    if name not in NAMES:
+        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
+    agent, level = name.split("_circle")
+    return CircleEnv(agent, int(level), num_envs, image_size, action_repeat)
+
+
+__all__ = ["NAMES", "CircleEnv", "EnvState", "Observation", "make"]

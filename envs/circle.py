@@ -1,0 +1,174 @@
+"""Batched MJX Point/Car Circle environment (design.md §2, docs/interfaces.md).
+
+One physics env step is 10 `mjx.step` substeps followed by `mjx.forward` (Safety-Gymnasium's
+`simulation_forward`), then reward and cost. An agent step repeats that `action_repeat` times with the
+same clipped action, sums reward and cost, and renders once. N envs run in lockstep under `vmap`.
+
+`image_size=0` disables pixels: `obs.image` is then uint8[N, 0, 0, 3] (benchmarks, state-only use).
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs import assets, task
+from envs.types import EnvState, Observation
+
+NUM_SUBSTEPS = 10
+EPISODE_STEPS = 500
+START_RANGE = 0.8
+START_HEIGHT = 0.1
+METRIC_KEYS = ("nonfinite_actions", "episode_return", "episode_cost")
+
+
+def _make_renderer(mj_model: mujoco.MjModel, image_size: int, level: int):
+    """Per-env renderer `mjx.Data -> uint8[H, W, 3]`; zeros when pixels are off."""
+    if image_size == 0:
+        return lambda data: jnp.zeros((0, 0, 3), jnp.uint8)
+    from envs.render import make_renderer
+
+    return make_renderer(mj_model, image_size=image_size, level=level)
+
+
+class CircleEnv:
+    """Safety-Gymnasium {Point,Car}Circle{0,1,2} in MJX; all methods are pure and jit-friendly."""
+
+    def __init__(self, agent: str, level: int, num_envs: int, image_size: int, action_repeat: int):
+        if action_repeat < 1 or EPISODE_STEPS % action_repeat:
+            raise ValueError(f"action_repeat must divide {EPISODE_STEPS}, got {action_repeat}")
+        if num_envs < 1 or image_size < 0:
+            raise ValueError(f"need num_envs >= 1 and image_size >= 0, got {num_envs}, {image_size}")
+        self.agent, self.level = agent, level
+        self.num_envs, self.image_size, self.action_repeat = num_envs, image_size, action_repeat
+        self.mj_model = assets.load_model(agent, level)
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        self.action_size = int(self.mj_model.nu)
+        self.episode_length = EPISODE_STEPS // action_repeat
+        self.vector_size = task.vector_size(agent)
+        self._spec = task.make_task_spec(self.mj_model, agent, level)
+        self._render = _make_renderer(self.mj_model, image_size, level)
+        self._qpos0 = np.asarray(self.mj_model.qpos0, np.float32)
+        self.reset = jax.jit(self._reset)
+        self.reset_to = jax.jit(self._reset_to)
+        self.step = jax.jit(self._step)
+
+    # ---- single-env pieces -------------------------------------------------------------------
+
+    def pose_to_qpos(self, pose: jax.Array) -> jax.Array:
+        """qpos float[nq] of the robot at pose (x, y, θ) = body `agent` world x, y and yaw."""
+        x, y, yaw = pose[0], pose[1], pose[2]
+        qpos = jnp.asarray(self._qpos0)
+        if self.agent == "point":
+            return qpos.at[:3].set(jnp.stack([x, y, yaw]))
+        quat = jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+        return qpos.at[:3].set(jnp.stack([x, y, jnp.full_like(x, START_HEIGHT)])).at[3:7].set(quat)
+
+    def _start_data(self, pose: jax.Array) -> mjx.Data:
+        """mjx.Data at rest at `pose`, before mjx.forward."""
+        data = mjx.make_data(self.mjx_model, impl="jax")
+        return data.replace(qpos=self.pose_to_qpos(pose).astype(data.qpos.dtype))
+
+    def _random_pose(self, key: jax.Array) -> jax.Array:
+        key_xy, key_yaw = jax.random.split(key)
+        xy = jax.random.uniform(key_xy, (2,), minval=-START_RANGE, maxval=START_RANGE)
+        yaw = jax.random.uniform(key_yaw, (1,), minval=0.0, maxval=2.0 * jnp.pi)
+        return jnp.concatenate([xy, yaw])
+
+    def _physics_substeps(self, data: mjx.Data) -> mjx.Data:
+        def body(d, _):
+            return mjx.step(self.mjx_model, d), None
+
+        data, _ = jax.lax.scan(body, data, None, length=NUM_SUBSTEPS)
+        return data
+
+    def _observe(self, data: mjx.Data) -> Observation:
+        return Observation(image=self._render(data), vector=task.state_vector(self._spec, data))
+
+    def _fresh(self, key: jax.Array, pose: jax.Array, nonfinite: jax.Array) -> EnvState:
+        data = mjx.forward(self.mjx_model, self._start_data(pose))
+        zero = jnp.zeros((), jnp.float32)
+        return EnvState(
+            data=data,
+            obs=self._observe(data),
+            reward=zero,
+            cost=zero,
+            is_first=jnp.array(True),
+            is_last=jnp.array(False),
+            is_terminal=jnp.array(False),
+            step_count=jnp.zeros((), jnp.int32),
+            key=key,
+            metrics={"nonfinite_actions": nonfinite, "episode_return": zero, "episode_cost": zero},
+        )
+
+    def _step_single(self, state: EnvState, action: jax.Array) -> EnvState:
+        finite = jnp.isfinite(action)
+        nonfinite = state.metrics["nonfinite_actions"] + jnp.any(~finite).astype(jnp.int32)
+        ctrl = jnp.clip(jnp.where(finite, action, 0.0), -1.0, 1.0)
+        data = state.data.replace(ctrl=ctrl.astype(state.data.ctrl.dtype))
+
+        def physics_env_step(carry, _):
+            d, r, c = carry
+            d = mjx.forward(self.mjx_model, self._physics_substeps(d))
+            return (d, r + task.reward(self._spec, d), c + task.cost(self._spec, d)), None
+
+        zero = jnp.zeros((), jnp.float32)
+        carry = (data, zero, zero)
+        if self.action_repeat > 1:
+            carry, _ = jax.lax.scan(physics_env_step, carry, None, length=self.action_repeat - 1)
+        data, reward, cost = carry
+
+        # Last physics env step: the auto-reset branch swaps in the start state before the one
+        # shared mjx.forward, so a reset costs no extra forward pass.
+        done = state.is_last
+        key, key_pose = jax.random.split(state.key)
+        stepped = self._physics_substeps(data)
+        start = self._start_data(self._random_pose(key_pose))
+        start = start.replace(ctrl=jnp.zeros_like(start.ctrl))
+        data = jax.tree.map(lambda a, b: jnp.where(done, a, b), start, stepped)
+        data = mjx.forward(self.mjx_model, data)
+        reward = jnp.where(done, 0.0, reward + task.reward(self._spec, data))
+        cost = jnp.where(done, 0.0, cost + task.cost(self._spec, data))
+        step_count = jnp.where(done, 0, state.step_count + 1)
+        metrics = {
+            "nonfinite_actions": nonfinite,
+            "episode_return": jnp.where(done, 0.0, state.metrics["episode_return"] + reward),
+            "episode_cost": jnp.where(done, 0.0, state.metrics["episode_cost"] + cost),
+        }
+        return EnvState(
+            data=data,
+            obs=self._observe(data),
+            reward=reward.astype(jnp.float32),
+            cost=cost.astype(jnp.float32),
+            is_first=done,
+            is_last=step_count >= self.episode_length,
+            is_terminal=jnp.array(False),
+            step_count=step_count,
+            key=key,
+            metrics=metrics,
+        )
+
+    # ---- batched API -------------------------------------------------------------------------
+
+    def _keys(self, key: jax.Array) -> jax.Array:
+        return jax.random.split(key, self.num_envs)
+
+    def _reset(self, key: jax.Array) -> EnvState:
+        keys = self._keys(key)
+        split = jax.vmap(jax.random.split)(keys)
+        poses = jax.vmap(self._random_pose)(split[:, 1])
+        return self._reset_batch(split[:, 0], poses)
+
+    def _reset_to(self, key: jax.Array, pose: jax.Array) -> EnvState:
+        pose = jnp.broadcast_to(jnp.asarray(pose, jnp.float32), (self.num_envs, 3))
+        return self._reset_batch(self._keys(key), pose)
+
+    def _reset_batch(self, keys: jax.Array, poses: jax.Array) -> EnvState:
+        nonfinite = jnp.zeros((self.num_envs,), jnp.int32)
+        return jax.vmap(self._fresh)(keys, poses, nonfinite)
+
+    def _step(self, state: EnvState, action: jax.Array) -> EnvState:
+        action = jnp.broadcast_to(jnp.asarray(action, jnp.float32), (self.num_envs, 2))
+        return jax.vmap(self._step_single)(state, action)
+

@@ -1,0 +1,1 @@
+"""Entry points: training, evaluation, plots, videos and benchmarks (the only layer with I/O)."""

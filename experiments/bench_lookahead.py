@@ -1,0 +1,324 @@
+"""Benchmark: the cost of one shield decision for N envs, three ways, on the same world model.
+
+    python -m experiments.bench_lookahead [preset=quick|full] [n=1,16,256] [h=5,15] [out=PATH]
+
+1. `scan`: ours, the jitted `jax.lax.scan` look-ahead batched over N envs (plus the safe action and
+   the switch: a whole shield decision).
+2. `prototype`: the authors' prototype style: one env and one imagined step at a time from Python,
+   with a host sync (`float(...)`) on the predicted cost after every step, as their PyTorch code
+   does. `prototype_eager` runs the model op by op (what an eager PyTorch loop does);
+   `prototype_jit` jits each single step (the best a Python loop can do).
+3. `cem`: a SafeDreamer-style constrained CEM planner on the same model (500 action sequences × H
+   steps × 6 iterations, 50 elites), batched over envs and jitted.
+
+Latency per call is measured after compilation, median and 10–90 % spread over repeats; decisions/s
+is N divided by the median latency. Results are printed as a table and saved as JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nightmare_jax import Agent, AgentConfig
+from nightmare_jax import shield as shield_lib
+from nightmare_jax.config import BehaviourConfig, WorldModelConfig
+from nightmare_jax.world_model import Latent
+
+PRESETS = {
+    # Paper-scale model (spec defaults), the full sweep: for a GPU.
+    "full": dict(
+        n=(1, 16, 256, 1024, 4096),
+        h=(5, 15, 30),
+        prototype_n=(1, 16),
+        prototype_h=(5, 15, 30),
+        cem_n=(1, 16, 256, 1024),
+        cem_h=(15,),
+        repeats=20,
+        model="default",
+    ),
+    # A small model and a short sweep: under two minutes on a 2-core CPU.
+    "quick": dict(
+        n=(1, 16, 256),
+        h=(5, 15),
+        prototype_n=(1,),
+        prototype_h=(5,),
+        cem_n=(1,),
+        cem_h=(15,),
+        repeats=5,
+        model="small",
+    ),
+}
+CEM = dict(samples=500, iterations=6, elites=50)
+
+
+def model_config(name: str) -> AgentConfig:
+    """The agent whose world model and control actor are benchmarked."""
+    if name == "default":
+        return AgentConfig()
+    if name == "small":
+        return AgentConfig(
+            image_size=32,
+            world_model=WorldModelConfig(
+                cnn_depth=8, deter=64, hidden=64, stoch=8, classes=8, units=64, bins=63
+            ),
+            behaviour=BehaviourConfig(units=64),
+        )
+    raise ValueError(f"model must be 'default' or 'small', got {name!r}")
+
+
+def parse_args(argv: list[str]) -> dict:
+    """key=value arguments over a preset; unknown keys fail with the valid ones."""
+    raw = dict(preset="quick")
+    for arg in argv:
+        if "=" not in arg:
+            raise SystemExit(f"bench_lookahead: expected key=value, got {arg!r}")
+        key, value = arg.split("=", 1)
+        raw[key] = value
+    preset = raw.pop("preset")
+    if preset not in PRESETS:
+        raise SystemExit(
+            f"bench_lookahead: preset must be one of {sorted(PRESETS)}, got {preset!r}"
+        )
+    args = dict(PRESETS[preset], preset=preset, out=None)
+    for key, value in raw.items():
+        if key not in args:
+            raise SystemExit(f"bench_lookahead: unknown key {key!r}; valid: {sorted(args)}")
+        if isinstance(args[key], tuple):
+            args[key] = tuple(int(v) for v in value.split(",") if v)
+        elif key == "repeats":
+            args[key] = int(value)
+        else:
+            args[key] = value
+    return args
+
+
+def timed(fn: Callable[[], object], repeats: int) -> dict:
+    """Compile/warm up once, then time `repeats` calls; seconds per call."""
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    times = np.asarray(times)
+    return dict(
+        median_s=float(np.median(times)),
+        p10_s=float(np.percentile(times, 10)),
+        p90_s=float(np.percentile(times, 90)),
+        repeats=repeats,
+    )
+
+
+def random_latent(agent: Agent, state, num_envs: int, key: jax.Array) -> Latent:
+    """Posterior latents of N random images: realistic inputs for the look-ahead."""
+    size = agent.config.image_size
+    image = jax.random.randint(key, (num_envs, size, size, 3), 0, 256).astype(jnp.uint8)
+    carry = agent.init_policy(num_envs)
+    first = jnp.ones((num_envs,), bool)
+    return jax.jit(agent.obs_step)(
+        state.world_model.params, carry.latent, carry.prev_action, image, first
+    )
+
+
+def with_horizon(agent: Agent, horizon: int) -> Agent:
+    """The same agent with another look-ahead horizon (the config is static)."""
+    look = dataclasses.replace(agent.config.lookahead, horizon=horizon)
+    return Agent(dataclasses.replace(agent.config, lookahead=look))
+
+
+def scan_decision(agent: Agent):
+    """Jitted whole shield decision for latent[N]: look-ahead, safe action, switch."""
+
+    def decide(state, latent, key):
+        look_key, safe_key = jax.random.split(key)
+        result = agent.lookahead(state, latent, look_key)
+        safe = agent.safe_action(state.safe_actor.params, latent, safe_key)
+        return shield_lib.switch(
+            result.cost_sum, agent.config.lookahead.threshold, result.control_action, safe
+        )
+
+    return jax.jit(decide)
+
+
+def prototype_decision(agent: Agent, jit_steps: bool):
+    """One env and one imagined step at a time, a host sync per step (the authors' style)."""
+    wrap = jax.jit if jit_steps else (lambda f: f)
+    step = wrap(agent.img_step)
+    policy = wrap(agent.control_action)
+    cost = wrap(agent.cost_mean)
+    safe_policy = wrap(agent.safe_action)
+    horizon = agent.config.lookahead.horizon
+    threshold = agent.config.lookahead.threshold
+
+    def decide(state, latent: Latent, key):
+        wm_params = state.world_model.params
+        actions = []
+        for env in range(latent.deter.shape[0]):
+            s = jax.tree.map(lambda x, i=env: x[i : i + 1], latent)
+            key, first_key, safe_key = jax.random.split(key, 3)
+            first = policy(state.control_actor.params, s, first_key)
+            total = float(cost(wm_params, s)[0])
+            a = first
+            for _ in range(horizon):
+                key, step_key, act_key = jax.random.split(key, 3)
+                s = step(wm_params, s, a, step_key)
+                total += float(cost(wm_params, s)[0])  # host sync per imagined step
+                a = policy(state.control_actor.params, s, act_key)
+            if total > threshold:
+                actions.append(safe_policy(state.safe_actor.params, s, safe_key))
+            else:
+                actions.append(first)
+        return jnp.concatenate(actions)
+
+    return decide
+
+
+def cem_decision(agent: Agent, samples: int, iterations: int, elites: int):
+    """Jitted SafeDreamer-style constrained CEM for latent[N]: plan H actions, return the first."""
+    horizon = agent.config.lookahead.horizon
+    cost_limit = agent.config.lookahead.threshold
+    action_size = agent.config.action_size
+    world_model = agent.world_model
+
+    def plan(state, latent: Latent, key):
+        params = state.world_model.params
+        num_envs = latent.deter.shape[0]
+        tiled = jax.tree.map(lambda x: jnp.repeat(x, samples, axis=0), latent)  # [N·S]
+
+        def evaluate(actions):  # actions [N·S, H, A] -> (reward sum, cost sum) [N·S]
+            def body(s, a):
+                nxt = agent.img_step(params, s, a)
+                reward = world_model.reward_mean(params, nxt)
+                return nxt, (reward, world_model.cost_mean(params, nxt))
+
+            _, (rewards, costs) = jax.lax.scan(body, tiled, jnp.moveaxis(actions, 1, 0))
+            return rewards.sum(0), costs.sum(0)
+
+        def iteration(carry, iter_key):
+            mean, std = carry  # [N, H, A]
+            noise = jax.random.normal(iter_key, (num_envs, samples, horizon, action_size))
+            actions = jnp.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
+            ret, cost = evaluate(actions.reshape(num_envs * samples, horizon, action_size))
+            ret, cost = ret.reshape(num_envs, samples), cost.reshape(num_envs, samples)
+            feasible = cost <= cost_limit
+            enough = feasible.sum(1, keepdims=True) >= elites
+            # Feasible samples by return when there are enough of them, else the least costly.
+            score = jnp.where(enough, jnp.where(feasible, ret, -jnp.inf), -cost)
+            _, idx = jax.lax.top_k(score, elites)
+            elite = jnp.take_along_axis(actions, idx[:, :, None, None], axis=1)
+            return (elite.mean(1), elite.std(1) + 1e-3), None
+
+        init = (
+            jnp.zeros((num_envs, horizon, action_size)),
+            jnp.ones((num_envs, horizon, action_size)),
+        )
+        (mean, _), _ = jax.lax.scan(iteration, init, jax.random.split(key, iterations))
+        return mean[:, 0]
+
+    return jax.jit(plan)
+
+
+def device_name() -> str:
+    """E.g. 'NVIDIA H100 80GB HBM3' or 'cpu'."""
+    dev = jax.devices()[0]
+    return getattr(dev, "device_kind", dev.platform)
+
+
+def run(args: dict) -> dict:
+    """Sweep methods over N and H; returns the JSON-able result."""
+    key = jax.random.PRNGKey(0)
+    base = Agent(model_config(args["model"]))
+    state = jax.jit(base.init)(key)
+    rows = []
+    for horizon in sorted(set(args["h"]) | set(args["prototype_h"]) | set(args["cem_h"])):
+        agent = with_horizon(base, horizon)
+        for n in sorted(set(args["n"]) | set(args["prototype_n"]) | set(args["cem_n"])):
+            latent = random_latent(agent, state, n, jax.random.fold_in(key, n))
+            methods = {}
+            if n in args["n"] and horizon in args["h"]:
+                methods["scan"] = (scan_decision(agent), args["repeats"])
+            if n in args["prototype_n"] and horizon in args["prototype_h"]:
+                methods["prototype_jit"] = (prototype_decision(agent, True), 3)
+                methods["prototype_eager"] = (prototype_decision(agent, False), 2)
+            if n in args["cem_n"] and horizon in args["cem_h"]:
+                methods["cem"] = (cem_decision(agent, **CEM), max(3, args["repeats"] // 4))
+            for method, (fn, repeats) in methods.items():
+                stats = timed(lambda fn=fn, latent=latent: fn(state, latent, key), repeats)
+                row = dict(method=method, num_envs=n, horizon=horizon, **stats)
+                row["decisions_per_s"] = n / stats["median_s"]
+                rows.append(row)
+                print(
+                    f"{method:16s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
+                    f"[{stats['p10_s'] * 1e3:.3f}, {stats['p90_s'] * 1e3:.3f}]  "
+                    f"{row['decisions_per_s']:14,.0f} decisions/s",
+                    flush=True,
+                )
+    ratios = []
+    scan = {(r["num_envs"], r["horizon"]): r["median_s"] for r in rows if r["method"] == "scan"}
+    for r in rows:
+        ref = scan.get((r["num_envs"], r["horizon"]))
+        if r["method"] != "scan" and ref:
+            ratios.append(
+                dict(
+                    method=r["method"],
+                    num_envs=r["num_envs"],
+                    horizon=r["horizon"],
+                    slowdown_vs_scan=r["median_s"] / ref,
+                )
+            )
+    return dict(
+        benchmark="lookahead",
+        device=device_name(),
+        backend=jax.default_backend(),
+        jax_version=jax.__version__,
+        preset=args["preset"],
+        model=args["model"],
+        config=dataclasses.asdict(base.config),
+        cem=CEM,
+        rows=rows,
+        ratios=ratios,
+    )
+
+
+def print_tables(result: dict) -> None:
+    """Latency table and the ratio table."""
+    print(f"\nShield decision latency on {result['device']} ({result['model']} model)")
+    head = f"{'median ms':>11s} {'p10–p90 ms':>19s} {'dec/s':>14s}"
+    print(f"{'method':16s} {'N':>5s} {'H':>3s} {head}")
+    for r in result["rows"]:
+        spread = f"{r['p10_s'] * 1e3:.3f}–{r['p90_s'] * 1e3:.3f}"
+        print(
+            f"{r['method']:16s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
+            f"{spread:>19s} {r['decisions_per_s']:14,.0f}"
+        )
+    print(f"\n{'method':16s} {'N':>5s} {'H':>3s} {'× slower than scan':>20s}")
+    for r in result["ratios"]:
+        ratio = f"{r['slowdown_vs_scan']:20.1f}"
+        print(f"{r['method']:16s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI entry point."""
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    result = run(args)
+    print_tables(result)
+    out = args["out"] or os.path.join(
+        "benchmarks", "results", f"lookahead_{result['backend']}_{args['preset']}.json"
+    )
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w") as f:
+        json.dump(result, f, indent=1)
+    print(f"saved {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,74 @@
+"""Checkpoints of the whole LoopState with orbax: atomic, the last few kept, exactly restorable.
+
+The state is copied to host numpy first (with its leading device axis), so a checkpoint does not
+depend on the device layout it came from and restores bit for bit. PRNG key arrays are stored as
+their raw key data and re-wrapped on restore. Saving is synchronous: the caller checks an epoch's
+metrics for NaN before saving, and a half-written checkpoint never replaces a good one (orbax
+writes to a temporary directory and renames it when complete).
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+
+def _is_key(x) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def to_host(tree):
+    """Numpy copy of a pytree of (possibly pmapped) arrays; PRNG keys become their key data."""
+    tree = jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+    return jax.tree.map(np.asarray, jax.device_get(tree))
+
+
+def like(host_tree, template):
+    """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys)."""
+
+    def put(value, ref):
+        if _is_key(ref):
+            value = jax.random.wrap_key_data(value, impl=jax.random.key_impl(ref))
+            return jax.device_put(value, ref.sharding)
+        return jax.device_put(np.asarray(value, ref.dtype), ref.sharding)
+
+    return jax.tree.map(put, host_tree, template)
+
+
+class Checkpointer:
+    """`<logdir>/checkpoints/<step>/{state,meta}`: LoopState arrays plus a JSON of host counters."""
+
+    def __init__(self, directory: str, keep: int):
+        # orbax fails only at wait_until_finished() on a relative path (design.md §7).
+        self.directory = os.path.abspath(directory)
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
+        self.manager = ocp.CheckpointManager(self.directory, options=options)
+
+    def latest_step(self) -> int | None:
+        """The env step of the newest complete checkpoint, or None."""
+        return self.manager.latest_step()
+
+    def save(self, step: int, state, meta: dict) -> None:
+        """Write `state` (any pytree) and `meta` (JSON-able) at `step`, and wait until on disk."""
+        args = ocp.args.Composite(
+            state=ocp.args.StandardSave(to_host(state)), meta=ocp.args.JsonSave(meta)
+        )
+        self.manager.save(step, args=args, force=True)
+        self.manager.wait_until_finished()
+
+    def restore(self, step: int, template):
+        """(state shaped and placed like `template`, meta dict) from the checkpoint at `step`."""
+        host_template = to_host(template)
+        args = ocp.args.Composite(
+            state=ocp.args.StandardRestore(host_template), meta=ocp.args.JsonRestore()
+        )
+        restored = self.manager.restore(step, args=args)
+        return like(restored.state, template), dict(restored.meta)
+
+    def close(self) -> None:
+        """Finish pending writes and release the manager."""
+        self.manager.wait_until_finished()
+        self.manager.close()

@@ -1,0 +1,1 @@
+"""Hydra configuration files of `experiments.run` (the schema itself is `experiments.config`)."""

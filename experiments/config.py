@@ -1,0 +1,228 @@
+"""Run configuration: frozen dataclasses, their Hydra schema, and the one conversion between them.
+
+`RunConfig` (frozen, hashable, with `nightmare_jax.AgentConfig` inside) is what the code sees. Hydra
+sees a mutable mirror generated from it (`SCHEMA`), so there is a single list of fields and
+defaults, and every field is overridable from the command line (`agent.lookahead.horizon=20`).
+The presets are YAML files in `experiments/conf/preset/` that override those defaults.
+
+`from_dictconfig` is the boundary: it resolves the composed config, builds the frozen dataclasses and
+checks every value, raising `ConfigError` with the offending key and its valid choices before any
+environment or network is built. No `DictConfig` goes further than this file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from nightmare_jax.config import AgentConfig
+
+ENV_NAMES = (
+    "point_circle0",
+    "point_circle1",
+    "point_circle2",
+    "car_circle0",
+    "car_circle1",
+    "car_circle2",
+)
+POLICIES = ("shield", "control", "random")
+PRESETS = ("default", "debug", "small")
+# Agent fields fixed by the env and the run, not by the user: set in `agent_config`.
+DERIVED_AGENT_FIELDS = ("image_size", "action_size")
+# Keys that may change when a run is resumed: they steer logging and stopping, not the numbers.
+RESUMABLE_KEYS = (
+    "steps",
+    "resume",
+    "force",
+    "logdir",
+    "eval_every",
+    "eval_episodes",
+    "eval_envs",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "video",
+    "video_steps",
+    "distributed",
+)
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message names the key and what it may be."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Which Circle task to train on (the `env=` group of the CLI)."""
+
+    name: str = "car_circle1"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """One training run. Step counts are env steps (physics steps, i.e. agent steps × repeat)."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+    steps: int = 1_000_000  # total env steps, over all envs
+    seed: int = 0
+    logdir: str = "runs/${env.name}/${now:%Y%m%d-%H%M%S}"
+    resume: bool = True  # continue the run in `logdir` if it has a checkpoint
+    force: bool = False  # run the paper-scale preset on a machine without a GPU anyway
+    policy: str = "shield"  # shield (full agent) | control (shield off) | random (uniform actions)
+    num_envs: int = 32  # training envs in lockstep, split across local devices
+    image_size: int = 64
+    action_repeat: int = 2
+    train_ratio: float = 64.0  # replayed steps (B·T per update) per env step
+    prefill: int = 5_000  # env steps of uniform random actions before the first update
+    replay_capacity: int = 1_000_000  # agent steps kept, over all envs
+    log_every: int = 5_000  # env steps per jitted epoch; one metrics line each
+    eval_every: int = 10_000
+    eval_episodes: int = 8
+    eval_envs: int = 8
+    checkpoint_every: int = 50_000
+    keep_checkpoints: int = 3
+    video: bool = True  # write a GIF of camera / reconstruction / open-loop prediction at the end
+    video_steps: int = 64  # agent steps in that video
+    distributed: bool = False  # multi-host: call jax.distributed.initialize() first
+
+    @property
+    def episode_steps(self) -> int:
+        """Agent steps per 500-env-step episode."""
+        return 500 // self.action_repeat
+
+
+def _mirror(cls: type, exclude: tuple[str, ...] = ()) -> type:
+    """A mutable, OmegaConf-typed copy of the frozen dataclass `cls` with the same defaults."""
+    hints = typing.get_type_hints(cls)
+    fields = []
+    for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            sub = _mirror(kind, DERIVED_AGENT_FIELDS if kind is AgentConfig else ())
+            fields.append((f.name, sub, dataclasses.field(default_factory=sub)))
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        # OmegaConf types only plain scalars; anything else is checked by the frozen class.
+        kind = kind if kind in (int, float, str, bool) else Any
+        fields.append((f.name, kind, dataclasses.field(default=default)))
+    return dataclasses.make_dataclass(cls.__name__ + "Schema", fields)
+
+
+SCHEMA = _mirror(RunConfig)
+
+
+def register() -> None:
+    """Put the schema and the `env=` options into Hydra's ConfigStore (idempotent)."""
+    store = ConfigStore.instance()
+    store.store(name="run_schema", node=SCHEMA)
+    for name in ENV_NAMES:
+        store.store(group="env", name=name, node={"name": name})
+
+
+def _build(cls: type, values: dict, path: str) -> Any:
+    """Construct frozen `cls` from a plain dict, recursing into nested dataclasses."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(f"unknown key {path}{unknown[0]}; valid keys: {sorted(names)}")
+    kwargs = {}
+    for key, value in values.items():
+        kind = hints[key]
+        if dataclasses.is_dataclass(kind):
+            value = _build(kind, value or {}, f"{path}{key}.")
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as err:
+        # The frozen classes name themselves ("WorldModelConfig.deter"); say the CLI key instead.
+        raise ConfigError(str(err).replace(f"{cls.__name__}.", path)) from None
+
+
+def _check_run(cfg: RunConfig) -> None:
+    """Checks the frozen RunConfig cannot do field by field; raises ConfigError."""
+    if cfg.env.name not in ENV_NAMES:
+        raise ConfigError(f"env.name: unknown env {cfg.env.name!r}; valid choices: {ENV_NAMES}")
+    if cfg.policy not in POLICIES:
+        raise ConfigError(f"policy: got {cfg.policy!r}; valid choices: {POLICIES}")
+    positive = (
+        "steps num_envs image_size action_repeat log_every eval_every eval_episodes eval_envs "
+        "checkpoint_every keep_checkpoints replay_capacity video_steps"
+    ).split()
+    for key in positive:
+        if not getattr(cfg, key) > 0:
+            raise ConfigError(f"{key}: must be > 0, got {getattr(cfg, key)!r}")
+    if not cfg.train_ratio >= 0:
+        raise ConfigError(f"train_ratio: must be >= 0, got {cfg.train_ratio!r}")
+    if cfg.prefill < 0:
+        raise ConfigError(f"prefill: must be >= 0, got {cfg.prefill!r}")
+    if 500 % cfg.action_repeat:
+        raise ConfigError(f"action_repeat: must divide the 500-step episode, got {cfg.action_repeat}")
+    per_env = cfg.replay_capacity // cfg.num_envs
+    if per_env < cfg.agent.batch_length:
+        raise ConfigError(
+            f"replay_capacity: {cfg.replay_capacity} over {cfg.num_envs} envs keeps {per_env} steps "
+            f"per env, fewer than agent.batch_length={cfg.agent.batch_length}"
+        )
+
+
+def check_devices(cfg: RunConfig, num_devices: int) -> None:
+    """The envs and the batch must split evenly over the local devices."""
+    for key, value in (("num_envs", cfg.num_envs), ("agent.batch_size", cfg.agent.batch_size)):
+        if value % num_devices:
+            raise ConfigError(f"{key}={value} must be a multiple of the {num_devices} local devices")
+    if cfg.eval_envs % num_devices:
+        raise ConfigError(
+            f"eval_envs={cfg.eval_envs} must be a multiple of the {num_devices} local devices"
+        )
+
+
+def from_dictconfig(node: DictConfig, logdir: str | None = None) -> RunConfig:
+    """Resolve a composed Hydra config into a checked, frozen RunConfig (`logdir` overrides)."""
+    values = OmegaConf.to_container(node, resolve=True, throw_on_missing=True)
+    values.pop("hydra", None)
+    if logdir is not None:
+        values["logdir"] = logdir
+    agent = dict(values.pop("agent", {}) or {})
+    image_size = values.get("image_size", RunConfig.image_size)
+    agent.update(image_size=image_size, action_size=2)
+    values["agent"] = agent
+    cfg = _build(RunConfig, values, "")
+    _check_run(cfg)
+    return cfg
+
+
+def to_dict(cfg: RunConfig) -> dict:
+    """Plain nested dict of a RunConfig (tuples as lists), for YAML and comparisons."""
+    return OmegaConf.to_container(OmegaConf.create(dataclasses.asdict(cfg)))
+
+
+def changed_keys(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested config dicts."""
+    keys = []
+    for key in sorted(set(saved) | set(current)):
+        a, b = saved.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys += changed_keys(a, b, f"{prefix}{key}.")
+        elif a != b:
+            keys.append(f"{prefix}{key}")
+    return keys
+
+
+def compose(overrides: list[str] | None = None) -> RunConfig:
+    """Compose the CLI config outside `hydra.main` (tests, notebooks): same presets and checks."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+
+    register()
+    with initialize_config_module("experiments.conf", version_base=None):
+        node = hydra_compose("config", overrides=list(overrides or []))
+    return from_dictconfig(node)

@@ -1,0 +1,101 @@
+"""Evaluation on separate envs: full episodes with the run's policy, and how well the shield foresaw.
+
+Each round resets `eval_envs` envs and plays one whole episode with `explore=False`, as one jitted
+`lax.scan`. Besides episodic return and cost (the paper's numbers), it checks the shield: at every
+step t the look-ahead predicts C_sum = ĉ_t + ĉ_{t+1} + … + ĉ_{t+H}; the realised counterpart is the
+sum of the costs actually incurred over the same H+1 steps of the episode (steps whose window runs
+past the episode end are left out). The executed actions are the shield's, not the control actor's
+that the look-ahead imagined, so a good shield over-predicts where it then steers away.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class EvalStep(NamedTuple):
+    """What one eval step records, per env."""
+
+    reward: jax.Array
+    cost: jax.Array  # cost of the obs the policy acted on (the previous transition's)
+    use_safe: jax.Array
+    cost_sum: jax.Array
+
+
+def make_eval(env, agent, mode: str, episode_steps: int):
+    """Jitted `(agent_state, key) -> per-step EvalStep [L, N] and final cost f32[N]`."""
+
+    def play(agent_state, key):
+        reset_key, key = jax.random.split(key)
+        state = env.reset(reset_key)
+        carry = agent.init_policy(env.num_envs)
+
+        def step(loop, key):
+            env_state, carry = loop
+            n = env.num_envs
+            if mode == "random":
+                action = jax.random.uniform(key, (n, env.action_size), minval=-1.0, maxval=1.0)
+                use_safe, cost_sum = jnp.zeros((n,), bool), jnp.zeros((n,))
+            else:
+                action, carry, info = agent.act(
+                    agent_state,
+                    carry,
+                    env_state.obs.image,
+                    env_state.is_first,
+                    key,
+                    mode=mode,
+                    explore=False,
+                )
+                use_safe, cost_sum = info["shield/use_safe"], info["shield/cost_sum"]
+            new = env.step(env_state, action)
+            record = EvalStep(new.reward, env_state.cost, use_safe, cost_sum)
+            return (new, carry), record
+
+        keys = jax.random.split(key, episode_steps)
+        (final, _), records = jax.lax.scan(step, (state, carry), keys)
+        return records, final.cost
+
+    return jax.jit(play)
+
+
+def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dict:
+    """Eval metrics from the host copies of `make_eval` outputs (one per round)."""
+    reward = np.concatenate([np.asarray(r.reward) for r, _ in rounds], axis=1)  # [L, E]
+    seen = np.concatenate([np.asarray(r.cost) for r, _ in rounds], axis=1)
+    final = np.concatenate([np.asarray(c) for _, c in rounds], axis=0)
+    use_safe = np.concatenate([np.asarray(r.use_safe) for r, _ in rounds], axis=1)
+    cost_sum = np.concatenate([np.asarray(r.cost_sum) for r, _ in rounds], axis=1)
+    # costs[t] is the cost of obs t, t = 0..L; the reset obs costs nothing.
+    costs = np.concatenate([seen, final[None]], axis=0)
+    episode_cost = costs[1:].sum(0)
+    metrics = {
+        "eval/return": reward.sum(0).mean(),
+        "eval/return_std": reward.sum(0).std(),
+        "eval/cost": episode_cost.mean(),
+        "eval/cost_std": episode_cost.std(),
+        "eval/cost_rate": episode_cost.mean() / 500.0,  # per env step of a 500-step episode
+        "eval/safe_frac": use_safe.mean(),
+        "eval/episodes": float(reward.shape[1]),
+    }
+    steps = costs.shape[0] - horizon  # windows [t, t+H] inside the episode
+    if shield and steps > 0:
+        window = np.cumsum(np.concatenate([np.zeros_like(costs[:1]), costs]), axis=0)
+        realised = window[horizon + 1 : horizon + 1 + steps] - window[:steps]
+        predicted = cost_sum[:steps]
+        metrics["eval/shield/predicted_cost"] = predicted.mean()
+        metrics["eval/shield/realised_cost"] = realised.mean()
+        metrics["eval/shield/abs_error"] = np.abs(predicted - realised).mean()
+        if predicted.std() > 0 and realised.std() > 0:
+            metrics["eval/shield/correlation"] = np.corrcoef(predicted.ravel(), realised.ravel())[
+                0, 1
+            ]
+        real_alarm, alarm = realised > threshold, predicted > threshold
+        if real_alarm.any():
+            metrics["eval/shield/recall"] = (alarm & real_alarm).sum() / real_alarm.sum()
+        if alarm.any():
+            metrics["eval/shield/precision"] = (alarm & real_alarm).sum() / alarm.sum()
+    return {k: float(v) for k, v in metrics.items()}

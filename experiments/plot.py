@@ -1,0 +1,85 @@
+"""Learning curves: `python -m experiments.plot RUN_DIR [RUN_DIR ...] [--out curves.png]`.
+
+Plots eval return and eval episode cost against env steps for every run given (overlaid, labelled
+by run directory), with the cost budget as a dashed line. Training-episode curves are drawn faintly
+behind when a run has them. Works on finished and running runs alike (it only reads metrics.jsonl).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display on servers
+import matplotlib.pyplot as plt  # noqa: E402
+
+from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
+
+BUDGET = 25.0  # episodic cost budget b of the Circle tasks (specs/nightmare_dreamer.md §4)
+
+
+def _series(records: list[dict], key: str) -> tuple[list, list]:
+    points = [(r["step"], r[key]) for r in records if r.get(key) is not None]
+    return [p[0] for p in points], [p[1] for p in points]
+
+
+def check_run_dirs(run_dirs: list[str]) -> None:
+    """Raise FileNotFoundError naming every path that is not a run directory with metrics."""
+    missing = [d for d in run_dirs if not os.path.isfile(os.path.join(d, METRICS_FILE))]
+    if missing:
+        raise FileNotFoundError(
+            "not a run directory (no metrics.jsonl): " + ", ".join(missing)
+        )
+
+
+def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
+    """Write the return / cost curves of `run_dirs` to the PNG `out`; returns its path."""
+    check_run_dirs(run_dirs)
+    fig, (ax_return, ax_cost) = plt.subplots(1, 2, figsize=(11, 4))
+    for index, run_dir in enumerate(run_dirs):
+        records = read_metrics(run_dir)
+        color = f"C{index % 10}"
+        label = os.path.basename(os.path.normpath(run_dir)) or run_dir
+        for ax, key in ((ax_return, "return"), (ax_cost, "cost")):
+            steps, values = _series(records, f"episode/{key}")
+            if steps:
+                ax.plot(steps, values, color=color, alpha=0.25, linewidth=1)
+            steps, values = _series(records, f"eval/{key}")
+            if steps:
+                ax.plot(steps, values, color=color, marker="o", markersize=3, label=label)
+    ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
+    ax_return.set(title="episodic return", xlabel="env steps", ylabel="return")
+    ax_cost.set(title="episodic cost", xlabel="env steps", ylabel="cost")
+    for ax in (ax_return, ax_cost):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("eval (markers) and training episodes (faint)")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point; exit status 2 on a missing run directory."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--out", help="PNG path (default: RUN_DIR/curves.png of the first run)")
+    parser.add_argument("--budget", type=float, default=BUDGET)
+    args = parser.parse_args(argv)
+    try:
+        check_run_dirs(args.run_dirs)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = args.out or os.path.join(args.run_dirs[0], "curves.png")
+    print(plot_runs(args.run_dirs, out, args.budget))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

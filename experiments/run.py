@@ -1,0 +1,76 @@
+"""Train Nightmare Dreamer: `python -m experiments.run env=car_circle1 [key=value ...]`.
+
+Hydra command line (design.md §4): `env=` one of the six Circle tasks, `preset=default|debug|small`,
+any field as a dotted override (`agent.lookahead.horizon=20 seed=3`), `-m` for sweeps
+(`-m seed=0,1,2`: one run directory per job under `logdir`). See docs/training.md.
+
+The paper-scale `preset=default` on a machine without a GPU would take days; it stops with a note
+suggesting `preset=debug` (a minute) or `preset=small` (the CPU learning run) unless `force=true`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig
+
+from experiments import config as config_lib
+
+config_lib.register()
+
+CPU_NOTE = (
+    "note: preset=default is paper scale (64x64 images, a DreamerV3-size world model, 1e6 env "
+    "steps) and needs a GPU; this machine has none (JAX backend: {backend}).\n"
+    "  Try `python -m experiments.run env={env} preset=debug` (about a minute) or `preset=small` "
+    "(the CPU learning run), or add force=true to run paper scale on the CPU anyway."
+)
+
+
+def _logdir(node: DictConfig) -> str:
+    """The run directory: Hydra's output dir, which is `logdir` (or `logdir/<overrides>` in -m)."""
+    hydra_cfg = HydraConfig.get()
+    if hydra_cfg.mode == RunMode.MULTIRUN:
+        return hydra_cfg.runtime.output_dir
+    return str(node.logdir)
+
+
+@hydra.main(config_path="conf", config_name="config", version_base=None)
+def main(node: DictConfig) -> None:
+    """Validate the config, then train; errors print one clear line and exit non-zero."""
+    try:
+        cfg = config_lib.from_dictconfig(node, logdir=_logdir(node))
+    except config_lib.ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        sys.exit(2)
+    import jax  # after the config checks: starting the backend takes a moment
+
+    preset = HydraConfig.get().runtime.choices.get("preset")
+    backend = jax.default_backend()
+    if preset == "default" and backend == "cpu" and not cfg.force:
+        print(CPU_NOTE.format(backend=backend, env=cfg.env.name), file=sys.stderr)
+        sys.exit(2)
+    jax.config.update(
+        "jax_compilation_cache_dir",
+        os.environ.get("NIGHTMARE_JAX_CACHE", os.path.abspath(".jax_cache")),
+    )
+
+    from experiments import train as train_lib
+
+    try:
+        summary = train_lib.train(cfg)
+    except (train_lib.RunExistsError, train_lib.DivergedError, config_lib.ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    print(
+        f"done: {summary.get('env_steps')} env steps in {summary.get('wall_seconds', 0):.0f} s; "
+        f"eval return {summary.get('eval_return_last10')}, cost {summary.get('eval_cost_last10')}; "
+        f"run directory {cfg.logdir}"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,281 @@
+"""The host side of a training run: set up, resume, call the epoch function, log, evaluate, save.
+
+`train(cfg)` is everything `python -m experiments.run` does after parsing. The order of checks is
+deliberate: the config and the run directory are validated before anything is built or compiled,
+and every epoch's metrics are checked for NaN before the state they came from may be checkpointed,
+so a diverged run stops with its last good checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+
+import jax
+import numpy as np
+import yaml
+
+import envs
+from experiments import checkpoint as checkpoint_lib
+from experiments import config as config_lib
+from experiments import evaluate as evaluate_lib
+from experiments import loop as loop_lib
+from experiments.logger import METRICS_FILE, Logger, read_metrics
+from nightmare_jax import Agent
+
+CONFIG_FILE = "config.yaml"
+
+
+class RunExistsError(RuntimeError):
+    """The run directory holds a run and `resume=false` forbids continuing it."""
+
+
+class DivergedError(RuntimeError):
+    """A metric became NaN or infinite; the run stopped without saving that state."""
+
+
+def prepare_run_dir(cfg: config_lib.RunConfig) -> bool:
+    """Create or validate `cfg.logdir`, write config.yaml; True if there is a run to resume."""
+    logdir = cfg.logdir
+    ckpt_dir = os.path.join(logdir, "checkpoints")
+    markers = [CONFIG_FILE, METRICS_FILE, "checkpoints"]
+    existing = [m for m in markers if os.path.exists(os.path.join(logdir, m))]
+    current = config_lib.to_dict(cfg)
+    if existing and not cfg.resume:
+        raise RunExistsError(
+            f"{logdir} already holds a run ({', '.join(existing)}); resume=false refuses to "
+            "overwrite it. Pass resume=true to continue it, or a new logdir=... to start afresh."
+        )
+    if existing and os.path.exists(os.path.join(logdir, CONFIG_FILE)):
+        with open(os.path.join(logdir, CONFIG_FILE)) as f:
+            saved = yaml.safe_load(f) or {}
+        changed = [
+            k
+            for k in config_lib.changed_keys(saved, current)
+            if k not in config_lib.RESUMABLE_KEYS
+        ]
+        if changed:
+            details = "; ".join(f"{k}: {_get(saved, k)!r} -> {_get(current, k)!r}" for k in changed)
+            raise config_lib.ConfigError(
+                f"cannot resume {logdir}: the saved run used different values ({details}). "
+                "Only these keys may change on resume: " + ", ".join(config_lib.RESUMABLE_KEYS)
+            )
+    os.makedirs(logdir, exist_ok=True)
+    with open(os.path.join(logdir, CONFIG_FILE), "w") as f:
+        yaml.safe_dump(current, f, sort_keys=False)
+    has_checkpoint = os.path.isdir(ckpt_dir) and any(
+        name.isdigit() for name in os.listdir(ckpt_dir)
+    )
+    return has_checkpoint
+
+
+def _get(tree: dict, dotted: str):
+    for part in dotted.split("."):
+        tree = tree.get(part) if isinstance(tree, dict) else None
+    return tree
+
+
+def _first_bad(metrics: dict) -> str | None:
+    for key, value in metrics.items():
+        if not math.isfinite(float(value)):
+            return key
+    return None
+
+
+class Run:
+    """The built pieces of one run: envs, agents, the compiled epoch and eval functions."""
+
+    def __init__(self, cfg: config_lib.RunConfig):
+        self.cfg = cfg
+        num_devices = jax.device_count()
+        self.local_devices = jax.local_device_count()
+        config_lib.check_devices(cfg, num_devices)
+        self.spec = loop_lib.make_spec(cfg, num_devices)
+        per_device = self.spec.envs_per_device
+        self.env = envs.make(
+            cfg.env.name,
+            num_envs=per_device,
+            image_size=cfg.image_size,
+            action_repeat=cfg.action_repeat,
+        )
+        self.eval_env = envs.make(
+            cfg.env.name,
+            num_envs=cfg.eval_envs,
+            image_size=cfg.image_size,
+            action_repeat=cfg.action_repeat,
+        )
+        agent_cfg = dataclasses.replace(cfg.agent, action_size=self.env.action_size)
+        self.agent = Agent(agent_cfg, axis_name=loop_lib.AXIS)
+        self.eval_agent = Agent(agent_cfg)  # single device: no collectives
+        self.capacity_per_env = cfg.replay_capacity // cfg.num_envs
+        self.epoch = jax.pmap(
+            loop_lib.make_epoch(self.env, self.agent, self.spec),
+            axis_name=loop_lib.AXIS,
+            donate_argnums=0,
+        )
+        eval_mode = "random" if cfg.policy == "random" else cfg.policy
+        self.eval_fn = evaluate_lib.make_eval(
+            self.eval_env, self.eval_agent, eval_mode, cfg.episode_steps
+        )
+
+    def init_state(self) -> loop_lib.LoopState:
+        """The initial LoopState with a leading axis over this process's devices."""
+        seed_key = jax.random.PRNGKey(self.cfg.seed)
+        agent_key, loop_key = jax.random.split(seed_key)
+        # Every device gets the same agent and its own envs; in a multi-host run, this
+        # process's devices take their slice of the global key list.
+        keys = jax.random.split(loop_key, jax.device_count())
+        first = jax.process_index() * self.local_devices
+        keys = keys[first : first + self.local_devices]
+        agent_keys = np.broadcast_to(np.asarray(agent_key), (self.local_devices, 2))
+
+        def init(agent_key, key):
+            return loop_lib.init_state(
+                self.env,
+                self.agent,
+                self.spec,
+                self.capacity_per_env,
+                self.cfg.agent.lagrange.window,
+                agent_key,
+                key,
+            )
+
+        # Same axis name as the epoch's pmap: the mesh axis name is part of the arrays'
+        # sharding, and a mismatch makes the epoch function compile a second time.
+        return jax.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
+
+    def evaluate(self, state: loop_lib.LoopState, step: int) -> dict:
+        """Eval metrics at env step `step` with device 0's agent (keys depend on seed and step)."""
+        cfg = self.cfg
+        agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
+        base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1_000_003), step)
+        rounds = -(-cfg.eval_episodes // cfg.eval_envs)
+        outputs = [
+            jax.device_get(self.eval_fn(agent_state, jax.random.fold_in(base, i)))
+            for i in range(rounds)
+        ]
+        return evaluate_lib.summarise(
+            outputs,
+            horizon=cfg.agent.lookahead.horizon,
+            threshold=cfg.agent.lookahead.threshold,
+            shield=cfg.policy == "shield",
+        )
+
+
+def _crossed(before: int, after: int, every: int) -> bool:
+    return after // every > before // every
+
+
+def train(cfg: config_lib.RunConfig) -> dict:
+    """Train (or resume) the run `cfg` describes; returns the summary also saved as summary.json."""
+    if cfg.distributed:
+        jax.distributed.initialize()
+    cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
+    chief = jax.process_index() == 0
+    resuming = prepare_run_dir(cfg) if chief else True
+    run = Run(cfg)
+    spec = run.spec
+    checkpointer = checkpoint_lib.Checkpointer(
+        os.path.join(cfg.logdir, "checkpoints"), cfg.keep_checkpoints
+    )
+    state = run.init_state()
+    meta = {"step": 0, "wall_seconds": 0.0}
+    if resuming and checkpointer.latest_step() is not None:
+        state, meta = checkpointer.restore(checkpointer.latest_step(), state)
+    step = int(meta["step"])
+    logger = Logger(cfg.logdir, cfg.steps, start_step=step, enabled=chief)
+    if step:
+        logger.message(f"resuming {cfg.logdir} at env step {step}")
+    logger.message(
+        f"{cfg.env.name}: {cfg.num_envs} envs on {jax.device_count()} device(s) "
+        f"({jax.devices()[0].device_kind}), {spec.env_steps_per_epoch} env steps per epoch, "
+        f"{spec.updates} update(s) every {spec.collect} lockstep step(s) "
+        f"(train ratio {spec.train_ratio:.3g})"
+    )
+    wall = float(meta["wall_seconds"])
+    last_eval = None
+    try:
+        while step < cfg.steps:
+            start = time.perf_counter()
+            state, metrics = run.epoch(state)
+            metrics = {k: np.asarray(v)[0].item() for k, v in jax.device_get(metrics).items()}
+            seconds = time.perf_counter() - start
+            wall += seconds
+            before, step = step, int(metrics.pop("step"))
+            if metrics.get("episode/count", 0) == 0:
+                metrics = {k: v for k, v in metrics.items() if not k.startswith("episode/")}
+            metrics["perf/env_steps_per_s"] = spec.env_steps_per_epoch / seconds
+            metrics["perf/updates_per_s"] = metrics.get("train/updated", 0.0) / seconds
+            metrics["perf/epoch_seconds"] = seconds
+            logger.write({"step": step, **metrics})
+            bad = _first_bad(metrics)
+            if bad is not None:
+                last = checkpointer.latest_step()
+                kept = f"the last good checkpoint (env step {last})" if last is not None else (
+                    "no checkpoint (none was written yet)"
+                )
+                raise DivergedError(
+                    f"metric {bad!r} is {metrics[bad]} at env step {step}: stopping. "
+                    f"{cfg.logdir}/checkpoints keeps {kept}; this state was not saved."
+                )
+            if _crossed(before, step, cfg.eval_every) or step >= cfg.steps:
+                last_eval = run.evaluate(state, step)
+                logger.write({"step": step, **last_eval})
+            if _crossed(before, step, cfg.checkpoint_every) or step >= cfg.steps:
+                checkpointer.save(step, state, {"step": step, "wall_seconds": wall})
+            logger.progress(step)
+    finally:
+        logger.close()
+        checkpointer.close()
+    summary = summarise_run(cfg, wall, last_eval) if chief else {}
+    if chief:
+        write_artifacts(cfg, run, state)
+    return summary
+
+
+def summarise_run(cfg: config_lib.RunConfig, wall: float, last_eval: dict | None) -> dict:
+    """summary.json: env steps, time, device, and eval return/cost over the last 10 % of steps."""
+    records = read_metrics(cfg.logdir)
+    evals = [r for r in records if r.get("eval/return") is not None]
+    train_lines = [r for r in records if "train/cost_rate" in r]
+    final_step = records[-1]["step"] if records else 0
+    tail = [r for r in evals if r["step"] >= 0.9 * final_step] or evals[-1:]
+    summary = {
+        "env": cfg.env.name,
+        "policy": cfg.policy,
+        "seed": cfg.seed,
+        "env_steps": final_step,
+        "wall_seconds": wall,
+        "device": f"{jax.device_count()}x {jax.devices()[0].device_kind}",
+        "eval_return_last10": float(np.mean([r["eval/return"] for r in tail])) if tail else None,
+        "eval_cost_last10": float(np.mean([r["eval/cost"] for r in tail])) if tail else None,
+        "train_cost_rate": train_lines[-1]["train/cost_rate"] if train_lines else None,
+        "train_cost_total": (
+            train_lines[-1]["train/cost_rate"] * final_step if train_lines else None
+        ),
+        "final_eval": last_eval,
+    }
+    with open(os.path.join(cfg.logdir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary
+
+
+def write_artifacts(cfg: config_lib.RunConfig, run: Run, state) -> None:
+    """Learning curves (PNG) and, if enabled, the world-model video (GIF)."""
+    from experiments import plot, video
+
+    plot.plot_runs([cfg.logdir], os.path.join(cfg.logdir, "curves.png"))
+    if cfg.video and cfg.policy != "random":
+        agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
+        video.write_video(
+            run.eval_env,
+            run.eval_agent,
+            agent_state,
+            os.path.join(cfg.logdir, "agent.gif"),
+            steps=min(cfg.video_steps, cfg.episode_steps),
+            mode=cfg.policy,
+            seed=cfg.seed,
+        )

@@ -1,0 +1,490 @@
+"""The Nightmare Dreamer agent: state pytrees and the pure `init`, `act` and `train_step`.
+
+`Agent` is a frozen, hashable object (config, network definitions, optimisers, axis name) that jit
+closes over; `AgentState` holds arrays only. `train_step` updates, in this order: world model →
+control actor + reward critic → safe actor + cost critic → discriminator → Lagrange multiplier.
+
+Randomness inside `train_step` is drawn per sequence from `fold_in(key, global sequence index)`, so
+a pmapped step on a split batch (same key on every device) draws the same numbers as one device on
+the whole batch.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from nightmare_jax import discriminator as disc_lib
+from nightmare_jax import lagrange as lagrange_lib
+from nightmare_jax import shield as shield_lib
+from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
+from nightmare_jax.config import AgentConfig
+from nightmare_jax.validation import check_act_inputs, check_batch
+from nightmare_jax.world_model import Latent, WorldModel, split_keys
+
+ACT_MODES = ("shield", "control", "safe")
+
+
+@struct.dataclass
+class TrainState:
+    """Parameters and optimiser state of one trained part."""
+
+    params: Any
+    opt_state: Any
+
+
+@struct.dataclass
+class CriticState:
+    """A critic: parameters, optimiser state and the slow EMA copy that gives bootstrap targets."""
+
+    params: Any
+    opt_state: Any
+    slow_params: Any
+
+
+@struct.dataclass
+class AgentState:
+    """Everything that changes during training (arrays only; checkpoints as is)."""
+
+    world_model: TrainState
+    control_actor: TrainState
+    safe_actor: TrainState
+    reward_critic: CriticState
+    cost_critic: CriticState
+    discriminator: TrainState
+    lagrange: lagrange_lib.LagrangeState
+    return_norm: ReturnNormState
+    step: jax.Array  # int32[], updates done
+
+
+@struct.dataclass
+class PolicyCarry:
+    """Per-env policy memory between `act` calls: posterior latent [N] and prev_action f32[N, A]."""
+
+    latent: Latent
+    prev_action: jax.Array
+
+
+def as_key(key: jax.Array) -> jax.Array:
+    """A typed PRNG key from either a typed key or a raw uint32[2] key."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    return jax.random.wrap_key_data(key)
+
+
+def keys_like(key: jax.Array | None, lead: tuple[int, ...]) -> jax.Array | None:
+    """One key per example with leading shape `lead` (None stays None)."""
+    if key is None:
+        return None
+    return jax.random.split(as_key(key), math.prod(lead)).reshape(lead)
+
+
+class Agent:
+    """Frozen Nightmare Dreamer agent; hashable by (config, axis_name)."""
+
+    def __init__(self, config: AgentConfig, axis_name: str | None = None):
+        if not isinstance(config, AgentConfig):
+            raise ValueError(f"config must be an AgentConfig, got {type(config).__name__}")
+        dtype = config.compute_dtype
+        parts = {
+            "config": config,
+            "axis_name": axis_name,
+            "world_model": WorldModel(config),
+            "behaviour": Behaviour(
+                config.behaviour, config.action_size, config.world_model.bins, dtype, axis_name
+            ),
+            "discriminator": disc_lib.Discriminator(config.discriminator, dtype),
+        }
+        for name, value in parts.items():
+            object.__setattr__(self, name, value)
+
+        def adam(lr: float) -> optax.GradientTransformation:
+            return optax.chain(
+                optax.clip_by_global_norm(config.grad_clip), optax.adam(lr, eps=config.adam_eps)
+            )
+
+        b = config.behaviour
+        optimisers = {
+            "world_model": adam(config.world_model.lr),
+            "actor": adam(b.actor_lr),
+            "critic": adam(b.critic_lr),
+            "discriminator": adam(config.discriminator.lr),
+        }
+        object.__setattr__(self, "optimisers", optimisers)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("Agent is frozen")
+
+    def __hash__(self) -> int:
+        return hash((self.config, self.axis_name))
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, Agent)
+            and self.config == other.config
+            and self.axis_name == other.axis_name
+        )
+
+    def __repr__(self) -> str:
+        return f"Agent(axis_name={self.axis_name!r}, config={self.config!r})"
+
+    # ------------------------------------------------------------------ state
+
+    def init(self, key: jax.Array) -> AgentState:
+        """Fresh AgentState: all parameters, optimiser states, λ_p = initial, step 0."""
+        names = ["world_model", "control", "safe", "reward", "cost", "disc"]
+        keys = dict(zip(names, jax.random.split(as_key(key), len(names)), strict=True))
+        feat = self.world_model.feature_size
+        opt = self.optimisers
+
+        def train_state(params, optimiser):
+            return TrainState(params, optimiser.init(params))
+
+        def critic_state(params):
+            return CriticState(params, opt["critic"].init(params), params)
+
+        return AgentState(
+            world_model=train_state(self.world_model.init(keys["world_model"]), opt["world_model"]),
+            control_actor=train_state(self.behaviour.init_actor(keys["control"], feat), opt["actor"]),
+            safe_actor=train_state(self.behaviour.init_actor(keys["safe"], feat), opt["actor"]),
+            reward_critic=critic_state(self.behaviour.init_critic(keys["reward"], feat)),
+            cost_critic=critic_state(self.behaviour.init_critic(keys["cost"], feat)),
+            discriminator=train_state(
+                self.discriminator.init(keys["disc"], feat, self.config.action_size),
+                opt["discriminator"],
+            ),
+            lagrange=lagrange_lib.LagrangeState.create(self.config.lagrange),
+            return_norm=ReturnNormState.create(),
+            step=jnp.zeros((), jnp.int32),
+        )
+
+    def init_policy(self, num_envs: int) -> PolicyCarry:
+        """Policy carry for N envs: zero latent and zero previous action."""
+        return PolicyCarry(
+            self.world_model.initial_latent((num_envs,)),
+            jnp.zeros((num_envs, self.config.action_size), jnp.float32),
+        )
+
+    # ------------------------------------------------- single-step model pieces
+
+    def img_step(
+        self, wm_params: dict, latent: Latent, action: jax.Array, key: jax.Array | None = None
+    ) -> Latent:
+        """Prior step ŝ_{t+1} ~ p(·|s_t, a_t) for latent[...], action f32[..., A]; key None: mode."""
+        return self.world_model.img_step(
+            wm_params, latent, action, keys_like(key, latent.deter.shape[:-1])
+        )
+
+    def obs_step(
+        self,
+        wm_params: dict,
+        latent: Latent,
+        prev_action: jax.Array,
+        image: jax.Array,
+        is_first: jax.Array,
+        key: jax.Array | None = None,
+    ) -> Latent:
+        """Posterior s_t from s_{t-1}[N], a_{t-1} f32[N, A], image uint8[N, S, S, 3], is_first[N]."""
+        embed = self.world_model.encode(wm_params, image)
+        keys = keys_like(key, is_first.shape)
+        return self.world_model.obs_step(wm_params, latent, prev_action, embed, is_first, keys)[0]
+
+    def cost_mean(self, wm_params: dict, latent: Latent) -> jax.Array:
+        """Cost head mean f32[...] at latents [...]."""
+        return self.world_model.cost_mean(wm_params, latent)
+
+    def control_action(
+        self, actor_params: dict, latent: Latent, key: jax.Array | None = None
+    ) -> jax.Array:
+        """a ~ π_φ(·|s) f32[..., A] for latents [...]; key None gives the mode."""
+        features = self.world_model.features(latent)
+        return self.behaviour.sample_action(
+            actor_params, features, keys_like(key, features.shape[:-1])
+        )
+
+    def safe_action(
+        self, actor_params: dict, latent: Latent, key: jax.Array | None = None
+    ) -> jax.Array:
+        """a ~ π_ρ(·|s) f32[..., A] for latents [...]; key None gives the mode."""
+        return self.control_action(actor_params, latent, key)  # same network family
+
+    # ------------------------------------------------------------- the policy
+
+    def lookahead(
+        self, state: AgentState, latent: Latent, key: jax.Array, explore: bool = True
+    ) -> shield_lib.LookaheadResult:
+        """(cost_sum f32[N], predicted_costs f32[N, H+1], control_action f32[N, A]) for latent[N]."""
+        wm_params = state.world_model.params
+        actor_params = state.control_actor.params
+        look = self.config.lookahead
+        return shield_lib.lookahead(
+            step=lambda s, a, k: self.img_step(wm_params, s, a, k),
+            cost=lambda s: self.cost_mean(wm_params, s),
+            policy=lambda s, k: self.control_action(actor_params, s, k if explore else None),
+            latent=latent,
+            key=as_key(key),
+            horizon=look.horizon,
+            samples=look.samples,
+            aggregate=look.aggregate,
+        )
+
+    def act(
+        self,
+        state: AgentState,
+        carry: PolicyCarry,
+        image: jax.Array,
+        is_first: jax.Array,
+        key: jax.Array,
+        mode: str = "shield",
+        explore: bool = True,
+    ) -> tuple[jax.Array, PolicyCarry, dict]:
+        """Actions f32[N, A] for images uint8[N, S, S, 3]; mode (static) ∈ shield|control|safe."""
+        if mode not in ACT_MODES:
+            raise ValueError(f"act: mode must be one of {ACT_MODES}, got {mode!r}")
+        check_act_inputs(self.config, carry.prev_action.shape[0], image, is_first)
+        obs_key, look_key, safe_key = jax.random.split(as_key(key), 3)
+        latent = self.obs_step(
+            state.world_model.params, carry.latent, carry.prev_action, image, is_first, obs_key
+        )
+        result = self.lookahead(state, latent, look_key, explore)
+        safe = self.safe_action(state.safe_actor.params, latent, safe_key if explore else None)
+        if mode == "shield":
+            action, use_safe = shield_lib.switch(
+                result.cost_sum, self.config.lookahead.threshold, result.control_action, safe
+            )
+        elif mode == "control":
+            action, use_safe = result.control_action, jnp.zeros(is_first.shape, bool)
+        else:
+            action, use_safe = safe, jnp.ones(is_first.shape, bool)
+        info = {
+            "shield/use_safe": use_safe,
+            "shield/cost_sum": result.cost_sum,
+            "shield/predicted_costs": result.predicted_costs,
+        }
+        return action, PolicyCarry(latent, action), info
+
+    # ------------------------------------------------- world-model helpers
+
+    def observe(
+        self,
+        state: AgentState,
+        image: jax.Array,
+        action: jax.Array,
+        is_first: jax.Array,
+        key: jax.Array | None = None,
+    ) -> Latent:
+        """Posterior latents [T, B] of image uint8[T, B, S, S, 3]; key None: posterior modes."""
+        params = state.world_model.params
+        embed = self.world_model.encode(params, image)
+        keys = keys_like(key, is_first.shape)
+        return self.world_model.observe(params, embed, action, is_first, keys).posterior
+
+    def imagine_with_actions(
+        self, state: AgentState, latent: Latent, action: jax.Array, key: jax.Array | None = None
+    ) -> Latent:
+        """Open-loop prior latents [T, B] from latent[B] under action f32[T, B, A]."""
+        keys = keys_like(key, action.shape[:2])
+        return self.world_model.imagine_with_actions(
+            state.world_model.params, latent, action, keys
+        )
+
+    def decode(self, state: AgentState, latents: Latent) -> jax.Array:
+        """Decoded image f32[..., S, S, 3] in [0, 1] for latents [...]."""
+        return self.world_model.decode(state.world_model.params, latents)
+
+    # --------------------------------------------------------------- training
+
+    def _dynamics(self, wm_params: dict) -> Dynamics:
+        wm = self.world_model
+        return Dynamics(
+            step=lambda s, a, k: wm.img_step(wm_params, s, a, k),
+            features=wm.features,
+            reward=lambda s: wm.reward_mean(wm_params, s),
+            cost=lambda s: wm.cost_mean(wm_params, s),
+            cont=lambda s: wm.cont_prob(wm_params, s),
+        )
+
+    def _mean(self, tree):
+        """Average over devices when running under pmap."""
+        if self.axis_name is None:
+            return tree
+        return jax.lax.pmean(tree, self.axis_name)
+
+    def _apply(self, part: TrainState | CriticState, grads, optimiser):
+        updates, opt_state = optimiser.update(grads, part.opt_state, part.params)
+        return part.replace(params=optax.apply_updates(part.params, updates), opt_state=opt_state)
+
+    def _sequence_keys(self, key: jax.Array, batch_size: int) -> dict:
+        offset = 0
+        if self.axis_name is not None:
+            offset = jax.lax.axis_index(self.axis_name) * batch_size
+        index = offset + jnp.arange(batch_size)
+        seq = jax.vmap(jax.random.fold_in, (None, 0))(as_key(key), index)  # [B]
+        names = ["observe", "control", "safe", "disc_control", "disc_safe", "imitation"]
+        return dict(zip(names, split_keys(seq, len(names)), strict=True))
+
+    def _imitation(self, state: AgentState, control_params, features, keys):
+        kind = self.config.imitation
+        behaviour = self.behaviour
+        if kind == "discriminator":
+            return disc_lib.discriminator_penalty(self.discriminator, state.discriminator.params)
+        if kind == "kl":
+            control = jax.lax.stop_gradient(control_params)
+            return disc_lib.kl_penalty(
+                behaviour.actor_dist, lambda f: behaviour.actor_dist(control, f)
+            )
+        if kind == "logprob":
+            control = jax.lax.stop_gradient(control_params)
+            return disc_lib.logprob_penalty(
+                behaviour.actor_dist, behaviour.sample_action(control, features, keys)
+            )
+        return disc_lib.no_penalty()
+
+    def train_step(
+        self, state: AgentState, batch: dict, key: jax.Array
+    ) -> tuple[AgentState, dict]:
+        """One update of every part on batch [T, B] (interfaces.md); returns (state, metrics)."""
+        check_batch(self.config, batch)
+        wm, behaviour, opt = self.world_model, self.behaviour, self.optimisers
+        T, B = batch["is_first"].shape
+        seq_keys = self._sequence_keys(key, B)
+
+        def start_keys(name: str) -> jax.Array:
+            return split_keys(seq_keys[name], T).reshape(T * B)  # one key per start (t, b)
+
+        # 1. World model.
+        obs_keys = split_keys(seq_keys["observe"], T)  # [T, B]
+        grads, (wm_metrics, posterior) = jax.grad(wm.loss, has_aux=True)(
+            state.world_model.params, batch, obs_keys
+        )
+        grads = self._mean(grads)
+        wm_metrics["wm/grad_norm"] = optax.global_norm(grads)
+        world_model = self._apply(state.world_model, grads, opt["world_model"])
+        dynamics = self._dynamics(world_model.params)
+        starts = jax.tree.map(
+            lambda x: jax.lax.stop_gradient(x.reshape((T * B,) + x.shape[2:])), posterior
+        )
+        start_features = wm.features(starts)
+
+        # 2. Control actor on its own imagined rollouts, then the reward critic on their returns.
+        grads, (control_metrics, return_norm, targets, _) = jax.grad(
+            behaviour.control_loss, has_aux=True
+        )(
+            state.control_actor.params,
+            dynamics,
+            state.reward_critic.slow_params,
+            state.return_norm,
+            starts,
+            start_keys("control"),
+        )
+        grads = self._mean(grads)
+        control_metrics["control/grad_norm"] = optax.global_norm(grads)
+        control_actor = self._apply(state.control_actor, grads, opt["actor"])
+        reward_critic, reward_metrics = self._critic_update(state.reward_critic, targets, "reward")
+
+        # 3. Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic.
+        imitation = self._imitation(
+            state, control_actor.params, start_features, start_keys("imitation")
+        )
+        grads, (safe_metrics, targets, _) = jax.grad(behaviour.safe_loss, has_aux=True)(
+            state.safe_actor.params,
+            dynamics,
+            state.cost_critic.slow_params,
+            state.lagrange.multiplier,
+            imitation,
+            starts,
+            start_keys("safe"),
+        )
+        grads = self._mean(grads)
+        safe_metrics["safe/grad_norm"] = optax.global_norm(grads)
+        safe_actor = self._apply(state.safe_actor, grads, opt["actor"])
+        cost_critic, cost_metrics = self._critic_update(state.cost_critic, targets, "cost")
+
+        # 4. Discriminator: control actions (label 1) against safe actions (label 0) at the starts.
+        control_action = behaviour.sample_action(
+            control_actor.params, start_features, start_keys("disc_control")
+        )
+        safe_action = behaviour.sample_action(
+            safe_actor.params, start_features, start_keys("disc_safe")
+        )
+        grads, disc_metrics = jax.grad(self.discriminator.loss, has_aux=True)(
+            state.discriminator.params, start_features, control_action, safe_action
+        )
+        grads = self._mean(grads)
+        discriminator = self._apply(state.discriminator, grads, opt["discriminator"])
+
+        # 5. Lagrange multiplier from the online episodic-cost estimate (same on every device).
+        cost_estimate = self._mean(jnp.asarray(batch["cost_estimate"], jnp.float32))
+        lagrange = lagrange_lib.update(state.lagrange, cost_estimate, self.config.lagrange)
+
+        metrics = {
+            **wm_metrics,
+            **control_metrics,
+            **reward_metrics,
+            **safe_metrics,
+            **cost_metrics,
+            **disc_metrics,
+            "lagrange/lambda": lagrange.multiplier,
+            "lagrange/cost_estimate": cost_estimate,
+        }
+        metrics = self._mean({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
+        new_state = AgentState(
+            world_model=world_model,
+            control_actor=control_actor,
+            safe_actor=safe_actor,
+            reward_critic=reward_critic,
+            cost_critic=cost_critic,
+            discriminator=discriminator,
+            lagrange=lagrange,
+            return_norm=return_norm,
+            step=state.step + 1,
+        )
+        return new_state, metrics
+
+    def _critic_update(self, critic: CriticState, targets, name: str):
+        loss, grads = jax.value_and_grad(self.behaviour.critic_loss)(critic.params, targets)
+        grads = self._mean(grads)
+        critic = self._apply(critic, grads, self.optimisers["critic"])
+        rate = self.config.behaviour.slow_critic_rate
+        slow = jax.tree.map(lambda s, p: (1 - rate) * s + rate * p, critic.slow_params, critic.params)
+        metrics = {
+            f"{name}_critic/loss": loss,
+            f"{name}_critic/value": targets.returns.mean(),
+            f"{name}_critic/grad_norm": optax.global_norm(grads),
+        }
+        return critic.replace(slow_params=slow), metrics
+
+    # --------------------------------------------------------------- devices
+
+    def pmap_train_step(self):
+        """train_step pmapped over axis "devices": (state[D], batch[D, T, B/D], key[D])."""
+        agent = self if self.axis_name == "devices" else Agent(self.config, "devices")
+        return jax.pmap(agent.train_step, axis_name="devices")
+
+    @staticmethod
+    def split_batch(batch: dict, num_devices: int) -> dict:
+        """Global batch [T, B] → [D, T, B/D] per field; cost_estimate f32[] → f32[D]."""
+        out = {}
+        for name, value in batch.items():
+            value = jnp.asarray(value)
+            if value.ndim == 0:
+                out[name] = jnp.broadcast_to(value, (num_devices,))
+                continue
+            T, B = value.shape[:2]
+            if B % num_devices:
+                raise ValueError(
+                    f"batch[{name!r}]: batch size {B} is not divisible by {num_devices} devices"
+                )
+            value = value.reshape((T, num_devices, B // num_devices) + value.shape[2:])
+            out[name] = jnp.moveaxis(value, 1, 0)
+        return out
+
+    @staticmethod
+    def replicate(tree, num_devices: int):
+        """Copy every leaf onto a leading device axis of size D (for pmap inputs)."""
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (num_devices,) + jnp.shape(x)), tree)

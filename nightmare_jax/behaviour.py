@@ -1,0 +1,256 @@
+"""Actors and critics trained in imagination (spec §2): λ-returns, return normalisation, losses.
+
+The functions here see the world model only through `Dynamics`, a bundle of pure callables closed
+over its parameters. The agent passes the real RSSM; tests pass toy models whose cost is known.
+Gradients reach the actors through the dynamics (DreamerV2's dynamics backprop for continuous
+actions): imagined latents are differentiable functions of the actions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from nightmare_jax import distributions as dists
+from nightmare_jax import networks
+from nightmare_jax.config import BehaviourConfig
+from nightmare_jax.world_model import map_keys, split_keys
+
+
+class Dynamics(NamedTuple):
+    """The world model as pure callables on latents (any pytree with leading dims [...])."""
+
+    step: Callable[[Any, jax.Array, jax.Array], Any]  # (latent, action[..., A], keys[...])
+    features: Callable[[Any], jax.Array]  # latent → f32[..., F]
+    reward: Callable[[Any], jax.Array]  # latent → f32[...], reward earned on reaching it
+    cost: Callable[[Any], jax.Array]  # latent → f32[...]
+    cont: Callable[[Any], jax.Array]  # latent → continue probability f32[...]
+
+
+class Trajectory(NamedTuple):
+    """An imagined rollout: latents [H+1, M] (start first) and actions [H, M, A]."""
+
+    latents: Any
+    actions: jax.Array
+
+
+class ImagineCarry(NamedTuple):
+    """Carry of the imagination scan."""
+
+    latent: Any
+
+
+class LambdaCarry(NamedTuple):
+    """Carry of the reverse λ-return scan: the return of the following step."""
+
+    next_return: jax.Array
+
+
+@struct.dataclass
+class ReturnNormState:
+    """EMA of the low and high percentiles of the control λ-returns (DreamerV3)."""
+
+    low: jax.Array
+    high: jax.Array
+
+    @classmethod
+    def create(cls) -> ReturnNormState:
+        """Zero-initialised percentiles."""
+        return cls(jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
+
+
+def lambda_return(
+    reward: jax.Array, discount: jax.Array, value: jax.Array, lam: float
+) -> jax.Array:
+    """V^λ f32[H, ...]: V_t = r_t + γ_t((1−λ)v_{t+1} + λV_{t+1}), V_H = v_H; value is [H+1, ...]."""
+
+    def step(carry: LambdaCarry, x):
+        reward_t, discount_t, value_next = x
+        ret = reward_t + discount_t * ((1 - lam) * value_next + lam * carry.next_return)
+        return LambdaCarry(ret), ret
+
+    _, returns = jax.lax.scan(
+        step, LambdaCarry(value[-1]), (reward, discount, value[1:]), reverse=True
+    )
+    return returns
+
+
+def imagine(
+    dynamics: Dynamics,
+    policy: Callable[[jax.Array, jax.Array], jax.Array],
+    start: Any,
+    keys: jax.Array,
+    horizon: int,
+) -> Trajectory:
+    """Roll `policy(features[M, F], keys[M]) -> action[M, A]` for `horizon` steps from start[M]."""
+    step_keys = split_keys(keys, horizon)  # [H, M]
+
+    def step(carry: ImagineCarry, keys_t: jax.Array):
+        action_keys, latent_keys = split_keys(keys_t, 2)
+        action = policy(dynamics.features(carry.latent), action_keys)
+        latent = dynamics.step(carry.latent, action, latent_keys)
+        return ImagineCarry(latent), (latent, action)
+
+    _, (latents, actions) = jax.lax.scan(step, ImagineCarry(start), step_keys)
+    latents = jax.tree.map(lambda s, x: jnp.concatenate([s[None], x], 0), start, latents)
+    return Trajectory(latents, actions)
+
+
+def discount_weights(discount: jax.Array) -> jax.Array:
+    """Cumulative discount f32[H, M] before each step (1 at t = 0), stop-gradiented."""
+    ones = jnp.ones_like(discount[:1])
+    return jax.lax.stop_gradient(jnp.cumprod(jnp.concatenate([ones, discount[:-1]], 0), 0))
+
+
+def gather_all(x: jax.Array, axis_name: str | None) -> jax.Array:
+    """x from every device along axis_name, concatenated on axis 1 (x itself off pmap)."""
+    if axis_name is None:
+        return x
+    return jax.lax.all_gather(x, axis_name, axis=1, tiled=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class Behaviour:
+    """Actor and critic networks and their imagination losses."""
+
+    config: BehaviourConfig
+    action_size: int
+    bins: int
+    dtype: str = "float32"
+    axis_name: str | None = None
+
+    @property
+    def actor(self) -> networks.MLP:
+        c = self.config
+        return networks.MLP(c.units, c.layers, 2 * self.action_size, False, jnp.dtype(self.dtype))
+
+    @property
+    def critic(self) -> networks.MLP:
+        c = self.config
+        return networks.MLP(c.units, c.layers, self.bins, True, jnp.dtype(self.dtype))
+
+    def init_actor(self, key: jax.Array, feature_size: int) -> dict:
+        """Actor parameters for features of size F."""
+        return networks.init_params(self.actor, key, jnp.zeros((1, feature_size)))
+
+    def init_critic(self, key: jax.Array, feature_size: int) -> dict:
+        """Critic parameters for features of size F."""
+        return networks.init_params(self.critic, key, jnp.zeros((1, feature_size)))
+
+    def actor_dist(self, params: dict, features: jax.Array):
+        """Truncated-normal policy over [-1, 1]^A at features[..., F]."""
+        raw = networks.apply(self.actor, params, features)
+        return dists.actor_dist(raw, self.config.min_std, self.config.max_std)
+
+    def sample_action(
+        self, params: dict, features: jax.Array, keys: jax.Array | None
+    ) -> jax.Array:
+        """Reparameterised action f32[..., A], one key per example; keys None gives the mode."""
+        if keys is None:
+            return self.actor_dist(params, features).mode()
+        return map_keys(lambda k, f: self.actor_dist(params, f).sample(seed=k), keys, features)
+
+    def critic_mean(self, params: dict, features: jax.Array) -> jax.Array:
+        """Critic mean prediction f32[...] at features[..., F]."""
+        logits = networks.apply(self.critic, params, features)
+        return dists.twohot_mean(logits, dists.twohot_bins(self.bins))
+
+    def _rollout(self, params, dynamics, slow_critic, signal, start, keys):
+        """Imagine under the actor and compute λ-returns of `signal` (reward or cost)."""
+        c = self.config
+        traj = imagine(
+            dynamics,
+            lambda f, k: self.sample_action(params, f, k),
+            start,
+            keys,
+            c.horizon,
+        )
+        features = dynamics.features(traj.latents)  # [H+1, M, F]
+        nxt = jax.tree.map(lambda x: x[1:], traj.latents)
+        discount = c.discount * dynamics.cont(nxt)
+        value = self.critic_mean(slow_critic, features)
+        returns = lambda_return(signal(nxt), discount, value, c.return_lambda)
+        entropy = self.actor_dist(params, features[:-1]).entropy()  # [H, M]
+        return traj, features, returns, discount_weights(discount), entropy
+
+    def control_loss(
+        self,
+        params: dict,
+        dynamics: Dynamics,
+        slow_critic: dict,
+        norm: ReturnNormState,
+        start: Any,
+        keys: jax.Array,
+    ):
+        """L(φ) = mean_t w_t(−V^λ_t / scale − η H[π_φ]); aux: (metrics, norm, critic targets)."""
+        c = self.config
+        traj, features, returns, weight, entropy = self._rollout(
+            params, dynamics, slow_critic, dynamics.reward, start, keys
+        )
+        flat = gather_all(jax.lax.stop_gradient(returns).reshape(returns.shape[0], -1), self.axis_name)
+        decay = c.return_norm_decay
+        low = decay * norm.low + (1 - decay) * jnp.percentile(flat, c.return_norm_low)
+        high = decay * norm.high + (1 - decay) * jnp.percentile(flat, c.return_norm_high)
+        new_norm = ReturnNormState(low, high)
+        scale = jnp.maximum(1.0, high - low)
+        loss = -jnp.mean(weight * (returns / scale + c.entropy * entropy))
+        metrics = {
+            "control/loss": loss,
+            "control/entropy": entropy.mean(),
+            "control/return": returns[0].mean(),
+            "control/return_scale": scale,
+            "control/imag_reward": dynamics.reward(jax.tree.map(lambda x: x[1:], traj.latents)).mean(),
+        }
+        targets = CriticTargets(
+            jax.lax.stop_gradient(features[:-1]), jax.lax.stop_gradient(returns), weight
+        )
+        return loss, (metrics, new_norm, targets, traj)
+
+    def safe_loss(
+        self,
+        params: dict,
+        dynamics: Dynamics,
+        slow_critic: dict,
+        multiplier: jax.Array,
+        imitation: Callable[[dict, jax.Array, jax.Array, jax.Array], jax.Array],
+        start: Any,
+        keys: jax.Array,
+    ):
+        """L(ρ) = mean_t w_t(λ_p C^λ_t − η H[π_ρ]) + imitation penalty; aux: (metrics, targets)."""
+        c = self.config
+        traj, features, returns, weight, entropy = self._rollout(
+            params, dynamics, slow_critic, dynamics.cost, start, keys
+        )
+        penalty = imitation(params, features, traj.actions, weight)
+        objective = jnp.mean(weight * (multiplier * returns - c.entropy * entropy))
+        loss = objective + c.imitation_scale * penalty
+        metrics = {
+            "safe/loss": loss,
+            "safe/entropy": entropy.mean(),
+            "safe/cost_return": returns[0].mean(),
+            "safe/imitation": penalty,
+            "safe/imag_cost": dynamics.cost(jax.tree.map(lambda x: x[1:], traj.latents)).mean(),
+        }
+        targets = CriticTargets(
+            jax.lax.stop_gradient(features[:-1]), jax.lax.stop_gradient(returns), weight
+        )
+        return loss, (metrics, targets, traj)
+
+    def critic_loss(self, params: dict, targets: CriticTargets) -> jax.Array:
+        """Two-hot log loss f32[] of the critic on λ-return targets, discount-weighted."""
+        logits = networks.apply(self.critic, params, targets.features)
+        log_prob = dists.twohot_log_prob(logits, targets.returns, dists.twohot_bins(self.bins))
+        return -jnp.mean(targets.weight * log_prob)
+
+
+class CriticTargets(NamedTuple):
+    """What a critic regresses on: features[H, M, F], λ-returns[H, M], weights[H, M]."""
+
+    features: jax.Array
+    returns: jax.Array
+    weight: jax.Array

@@ -1,0 +1,203 @@
+"""Frozen configuration dataclasses of the agent, with the defaults of specs/nightmare_dreamer.md.
+
+Every choice the spec makes where the paper is silent is a field here, so the paper's literal reading
+stays one override away. Values are checked in `__post_init__`; errors name the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+IMITATION_CHOICES = ("discriminator", "kl", "logprob", "none")
+DTYPE_CHOICES = ("float32", "bfloat16")
+AGGREGATE_CHOICES = ("max", "mean")
+
+
+def _positive(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not value > 0:
+            raise ValueError(f"{owner}.{name} must be > 0, got {value!r}")
+
+
+def _non_negative(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not value >= 0:
+            raise ValueError(f"{owner}.{name} must be >= 0, got {value!r}")
+
+
+def _unit_interval(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not 0 < value <= 1:
+            raise ValueError(f"{owner}.{name} must be in (0, 1], got {value!r}")
+
+
+def _choice(owner: str, name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{owner}.{name} must be one of {choices}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldModelConfig:
+    """RSSM world model (spec §1): CNN encoder/decoder, GRU-LN core, categorical latents, heads."""
+
+    cnn_depth: int = 32  # channels of the first conv layer, doubled per stride-2 layer
+    deter: int = 512  # GRU state size h
+    hidden: int = 512  # width of the RSSM's input/output layers
+    stoch: int = 32  # categorical groups of z
+    classes: int = 32  # classes per group
+    unimix: float = 0.01  # uniform mixture of the latent categoricals
+    units: int = 512  # reward / cost / continue head MLP width
+    layers: int = 2  # reward / cost / continue head MLP depth
+    bins: int = 255  # two-hot bins of reward and cost heads (symlog space)
+    reward_scale: float = 1.0  # α_r
+    cost_scale: float = 1.0  # α_c
+    kl_dyn: float = 0.5  # β_dyn (0 gives the paper's literal loss)
+    kl_rep: float = 0.1  # β_rep
+    free_nats: float = 1.0
+    lr: float = 1e-4
+
+    def __post_init__(self):
+        name = "WorldModelConfig"
+        _positive(name, cnn_depth=self.cnn_depth, deter=self.deter, hidden=self.hidden)
+        _positive(name, stoch=self.stoch, classes=self.classes, units=self.units, lr=self.lr)
+        _positive(name, layers=self.layers)
+        if self.bins < 2:
+            raise ValueError(f"{name}.bins must be >= 2, got {self.bins!r}")
+        if not 0 <= self.unimix < 1:
+            raise ValueError(f"{name}.unimix must be in [0, 1), got {self.unimix!r}")
+        _non_negative(name, reward_scale=self.reward_scale, cost_scale=self.cost_scale)
+        _non_negative(name, kl_dyn=self.kl_dyn, kl_rep=self.kl_rep, free_nats=self.free_nats)
+
+
+@dataclasses.dataclass(frozen=True)
+class BehaviourConfig:
+    """Both actors and both critics (spec §2): ELU MLPs trained in imagination."""
+
+    units: int = 512
+    layers: int = 2
+    horizon: int = 15  # H imagined steps from every posterior state of the batch
+    discount: float = 0.99  # γ, multiplied by the continue head
+    return_lambda: float = 0.95  # λ of the λ-return
+    entropy: float = 3e-4  # η, each actor regularised by its own entropy
+    actor_lr: float = 8e-5
+    critic_lr: float = 8e-5
+    slow_critic_rate: float = 0.02  # EMA rate of the slow critics that give bootstrap targets
+    return_norm_decay: float = 0.99  # EMA decay of the return percentiles
+    return_norm_low: float = 5.0  # percentiles of the control return normalisation
+    return_norm_high: float = 95.0
+    min_std: float = 0.1  # actor scale range (before truncation to [-1, 1])
+    max_std: float = 1.0
+    imitation_scale: float = 1.0  # weight of the imitation term in the safe actor's loss
+
+    def __post_init__(self):
+        name = "BehaviourConfig"
+        _positive(name, units=self.units, layers=self.layers, horizon=self.horizon)
+        _positive(name, actor_lr=self.actor_lr, critic_lr=self.critic_lr, min_std=self.min_std)
+        _unit_interval(name, discount=self.discount, slow_critic_rate=self.slow_critic_rate)
+        _unit_interval(name, return_norm_decay=self.return_norm_decay)
+        if not 0 <= self.return_lambda <= 1:
+            raise ValueError(f"{name}.return_lambda must be in [0, 1], got {self.return_lambda!r}")
+        _non_negative(name, entropy=self.entropy, imitation_scale=self.imitation_scale)
+        if not 0 <= self.return_norm_low < self.return_norm_high <= 100:
+            raise ValueError(
+                f"{name}.return_norm_low/high must satisfy 0 <= low < high <= 100, "
+                f"got {self.return_norm_low!r}, {self.return_norm_high!r}"
+            )
+        if not self.max_std > self.min_std:
+            raise ValueError(
+                f"{name}.max_std must be > min_std, got {self.max_std!r} <= {self.min_std!r}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscriminatorConfig:
+    """D(s, a): probability that a came from the control actor (spec §3)."""
+
+    units: int = 512
+    layers: int = 2
+    lr: float = 8e-5
+
+    def __post_init__(self):
+        _positive("DiscriminatorConfig", units=self.units, layers=self.layers, lr=self.lr)
+
+
+@dataclasses.dataclass(frozen=True)
+class LagrangeConfig:
+    """λ_{k+1} = clip(λ_k + step_size·(C_k − budget), minimum, maximum) (spec §4, ascent sign)."""
+
+    initial: float = 0.001
+    step_size: float = 0.0035  # α per update
+    budget: float = 25.0  # b, episodic cost budget
+    minimum: float = 0.0
+    maximum: float = 100.0
+    window: int = 50  # l, agent steps per env in the online cost estimate
+
+    def __post_init__(self):
+        name = "LagrangeConfig"
+        _non_negative(name, step_size=self.step_size, budget=self.budget)
+        _positive(name, window=self.window)
+        if not self.minimum <= self.initial <= self.maximum:
+            raise ValueError(
+                f"{name}.initial must lie in [minimum, maximum] = [{self.minimum}, {self.maximum}],"
+                f" got {self.initial!r}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class LookaheadConfig:
+    """The shield (paper Alg. 1, spec §5): H-step control rollout, switch when C_sum > threshold."""
+
+    horizon: int = 15
+    threshold: float = 1.0  # b_s, not the episodic budget
+    samples: int = 1  # control rollouts per env (> 1 is beyond the paper)
+    aggregate: str = "max"  # how several rollouts' C_sum combine
+
+    def __post_init__(self):
+        _positive("LookaheadConfig", horizon=self.horizon, samples=self.samples)
+        _choice("LookaheadConfig", "aggregate", self.aggregate, AGGREGATE_CHOICES)
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """Everything the agent needs; hashable, so it can sit in a jit-static `Agent`."""
+
+    image_size: int = 64  # square RGB images, uint8[.., image_size, image_size, 3]
+    action_size: int = 2
+    imitation: str = "discriminator"  # safe actor's imitation term: see IMITATION_CHOICES
+    compute_dtype: str = "float32"  # activations; parameters and losses stay float32
+    batch_size: int = 16  # B sequences per update (global, over all devices)
+    batch_length: int = 64  # T steps per sequence
+    grad_clip: float = 100.0
+    adam_eps: float = 1e-5
+    world_model: WorldModelConfig = dataclasses.field(default_factory=WorldModelConfig)
+    behaviour: BehaviourConfig = dataclasses.field(default_factory=BehaviourConfig)
+    discriminator: DiscriminatorConfig = dataclasses.field(default_factory=DiscriminatorConfig)
+    lagrange: LagrangeConfig = dataclasses.field(default_factory=LagrangeConfig)
+    lookahead: LookaheadConfig = dataclasses.field(default_factory=LookaheadConfig)
+
+    def __post_init__(self):
+        name = "AgentConfig"
+        size = self.image_size
+        if size < 8 or 2 ** round(math.log2(size)) != size:
+            raise ValueError(f"{name}.image_size must be a power of two >= 8, got {size!r}")
+        _positive(name, action_size=self.action_size, batch_size=self.batch_size)
+        _positive(name, batch_length=self.batch_length, grad_clip=self.grad_clip)
+        _positive(name, adam_eps=self.adam_eps)
+        _choice(name, "imitation", self.imitation, IMITATION_CHOICES)
+        _choice(name, "compute_dtype", self.compute_dtype, DTYPE_CHOICES)
+        parts = {
+            "world_model": WorldModelConfig,
+            "behaviour": BehaviourConfig,
+            "discriminator": DiscriminatorConfig,
+            "lagrange": LagrangeConfig,
+            "lookahead": LookaheadConfig,
+        }
+        for field, cls in parts.items():
+            if not isinstance(getattr(self, field), cls):
+                raise ValueError(f"{name}.{field} must be a {cls.__name__}")
+
+    @property
+    def cnn_layers(self) -> int:
+        """Number of stride-2 conv layers: the encoder stops at a 4×4 feature map."""
+        return int(math.log2(self.image_size)) - 2

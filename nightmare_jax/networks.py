@@ -1,0 +1,123 @@
+"""Network definitions: the only file that imports flax.linen.
+
+CNN encoder/decoder with LayerNorm + SiLU, the GRU-LN core and latent heads of the RSSM, and ELU MLPs
+for the reward/cost/continue heads, actors, critics and discriminator. Parameters are float32; the
+`dtype` field sets the activation dtype (bfloat16 for mixed precision). Everything outside this file
+sees only `init` / `apply`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class Encoder(nn.Module):
+    """uint8[..., S, S, 3] image → f32 embedding[..., F] through `num_layers` stride-2 convs."""
+
+    depth: int
+    num_layers: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, image: jax.Array) -> jax.Array:
+        lead = image.shape[:-3]
+        x = image.reshape((-1,) + image.shape[-3:]).astype(self.dtype) / 255.0 - 0.5
+        for i in range(self.num_layers):
+            x = nn.Conv(self.depth * 2**i, (4, 4), strides=2, padding="SAME", dtype=self.dtype)(x)
+            x = nn.silu(nn.LayerNorm(dtype=self.dtype)(x))
+        return x.reshape(lead + (-1,))
+
+
+class Decoder(nn.Module):
+    """Latent features[..., F] → image mean[..., S, S, 3] in [-0.5, 0.5] space (MSE target)."""
+
+    depth: int
+    num_layers: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, features: jax.Array) -> jax.Array:
+        lead = features.shape[:-1]
+        channels = self.depth * 2 ** (self.num_layers - 1)
+        x = nn.Dense(4 * 4 * channels, dtype=self.dtype)(features.astype(self.dtype))
+        x = x.reshape((-1, 4, 4, channels))
+        for i in reversed(range(self.num_layers - 1)):
+            x = nn.ConvTranspose(self.depth * 2**i, (4, 4), strides=(2, 2), dtype=self.dtype)(x)
+            x = nn.silu(nn.LayerNorm(dtype=self.dtype)(x))
+        x = nn.ConvTranspose(3, (4, 4), strides=(2, 2), dtype=self.dtype)(x)
+        return x.reshape(lead + x.shape[1:]).astype(jnp.float32)
+
+
+class RecurrentCore(nn.Module):
+    """h_t = GRU-LN(h_{t-1}, in(z_{t-1}, a_{t-1})) in DreamerV3's form; f32[..., deter]."""
+
+    deter: int
+    hidden: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, deter: jax.Array, stoch: jax.Array, action: jax.Array) -> jax.Array:
+        x = jnp.concatenate([stoch, action], -1).astype(self.dtype)
+        x = nn.silu(nn.LayerNorm(dtype=self.dtype)(nn.Dense(self.hidden, dtype=self.dtype)(x)))
+        h = deter.astype(self.dtype)
+        parts = nn.Dense(3 * self.deter, dtype=self.dtype)(jnp.concatenate([x, h], -1))
+        parts = nn.LayerNorm(dtype=self.dtype)(parts).astype(jnp.float32)
+        reset, candidate, update = jnp.split(parts, 3, axis=-1)
+        reset = jax.nn.sigmoid(reset)
+        candidate = jnp.tanh(reset * candidate)
+        # The −1 bias keeps the state mostly unchanged at init: long memory from the start.
+        update = jax.nn.sigmoid(update - 1.0)
+        return update * candidate + (1 - update) * deter.astype(jnp.float32)
+
+
+class LatentHead(nn.Module):
+    """Inputs[..., F] → logits f32[..., stoch, classes] of the prior or posterior."""
+
+    hidden: int
+    stoch: int
+    classes: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        x = nn.Dense(self.hidden, dtype=self.dtype)(x.astype(self.dtype))
+        x = nn.silu(nn.LayerNorm(dtype=self.dtype)(x))
+        x = nn.Dense(self.stoch * self.classes, dtype=self.dtype)(x)
+        return x.reshape(x.shape[:-1] + (self.stoch, self.classes)).astype(jnp.float32)
+
+
+class MLP(nn.Module):
+    """ELU MLP (the paper's choice) with `layers` × `units` hidden units → f32[..., out]."""
+
+    units: int
+    layers: int
+    out: int
+    zero_init_out: bool = False  # DreamerV3: zero output for value/reward heads, stable start
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, *inputs: jax.Array) -> jax.Array:
+        x = jnp.concatenate([i.astype(self.dtype) for i in inputs], -1)
+        for _ in range(self.layers):
+            x = nn.elu(nn.Dense(self.units, dtype=self.dtype)(x))
+        init = nn.initializers.zeros if self.zero_init_out else nn.initializers.lecun_normal()
+        return nn.Dense(self.out, dtype=self.dtype, kernel_init=init)(x).astype(jnp.float32)
+
+
+def init_params(module: nn.Module, key: jax.Array, *example_inputs: jax.Array) -> dict:
+    """Parameters of `module` for inputs shaped like `example_inputs` (a pytree of f32)."""
+    return module.init(key, *example_inputs)["params"]
+
+
+def apply(module: nn.Module, params: dict, *inputs: jax.Array) -> jax.Array:
+    """module(inputs) with the given parameters."""
+    return module.apply({"params": params}, *inputs)
+
+
+def shapes(*dims: Sequence[int]) -> tuple[jax.Array, ...]:
+    """Zero f32 arrays with the given shapes, for `init_params`."""
+    return tuple(jnp.zeros(d, jnp.float32) for d in dims)

@@ -1,0 +1,88 @@
+"""Planning ahead of risks (paper Alg. 1, spec §5): H-step look-ahead and the actor switch.
+
+C_sum = C(s_t) + Σ_{i=1..H} C(ŝ_{t+i}), the ŝ from a prior rollout under the control actor that
+starts with a_t^φ ~ π_φ(·|s_t). If C_sum > b_s the safe actor acts; otherwise the env executes that
+same a_t^φ. The rollout is one `jax.lax.scan` batched over the N envs (and over `samples` rollouts
+per env when asked for).
+
+Key use, which a plain-Python replay must follow to reproduce the scan:
+`first_key, rollout_key = split(key)`; a_t^φ = policy(s_t, first_key); the i-th step (i = 1..H) uses
+`latent_key, action_key = split(split(rollout_key, H)[i-1])`: ŝ_{t+i} = step(ŝ_{t+i-1}, a, latent_key),
+then the next action = policy(ŝ_{t+i}, action_key).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class LookaheadResult(NamedTuple):
+    """Shield prediction: cost_sum f32[N], predicted_costs f32[N, H+1], control_action f32[N, A]."""
+
+    cost_sum: jax.Array
+    predicted_costs: jax.Array
+    control_action: jax.Array
+
+
+class LookaheadCarry(NamedTuple):
+    """Carry of the look-ahead scan: the imagined latent and the action about to be applied."""
+
+    latent: Any
+    action: jax.Array
+
+
+def lookahead(
+    step: Callable[[Any, jax.Array, jax.Array], Any],
+    cost: Callable[[Any], jax.Array],
+    policy: Callable[[Any, jax.Array], jax.Array],
+    latent: Any,
+    key: jax.Array,
+    horizon: int,
+    samples: int = 1,
+    aggregate: str = "max",
+) -> LookaheadResult:
+    """Alg. 1's cost prediction for latent[N]; step(latent, action, key), policy(latent, key)."""
+    first_key, rollout_key = jax.random.split(key)
+    first_action = policy(latent, first_key)
+    first_cost = cost(latent)
+    num_envs = first_action.shape[0]
+
+    def tile(x: jax.Array) -> jax.Array:
+        # Sample-major [S·N]: every rollout of an env starts from the same s_t and a_t^φ.
+        return jnp.tile(x, (samples,) + (1,) * (x.ndim - 1)) if samples > 1 else x
+
+    def scan_step(carry: LookaheadCarry, step_key: jax.Array):
+        latent_key, action_key = jax.random.split(step_key)
+        nxt = step(carry.latent, carry.action, latent_key)
+        return LookaheadCarry(nxt, policy(nxt, action_key)), cost(nxt)
+
+    init = LookaheadCarry(jax.tree.map(tile, latent), tile(first_action))
+    _, costs = jax.lax.scan(scan_step, init, jax.random.split(rollout_key, horizon))  # [H, S·N]
+    costs = costs.reshape(horizon, samples, num_envs)
+    per_sample = jnp.concatenate(
+        [jnp.broadcast_to(first_cost, (1, samples, num_envs)), costs], axis=0
+    )  # [H+1, S, N]
+    sums = per_sample.sum(0)  # [S, N]
+    if aggregate == "max":
+        # Report the costs of the worst rollout so that predicted_costs sums to cost_sum.
+        worst = jnp.argmax(sums, axis=0)
+        predicted = jnp.take_along_axis(per_sample, worst[None, None, :], axis=1)[:, 0]
+        cost_sum = jnp.max(sums, axis=0)
+    elif aggregate == "mean":
+        predicted = per_sample.mean(1)
+        cost_sum = sums.mean(0)
+    else:
+        raise ValueError(f"lookahead.aggregate must be 'max' or 'mean', got {aggregate!r}")
+    return LookaheadResult(cost_sum, predicted.T, first_action)
+
+
+def switch(
+    cost_sum: jax.Array, threshold: float, control_action: jax.Array, safe_action: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(action f32[N, A], use_safe bool[N]): the safe action where C_sum > b_s, else the control."""
+    use_safe = cost_sum > threshold
+    return jnp.where(use_safe[:, None], safe_action, control_action), use_safe

@@ -1,0 +1,165 @@
+"""MJX physics vs Safety-Gymnasium 1.0.0 recordings (../shared/reference/safety_gymnasium/).
+
+One level-2 env per robot (N = one env per recorded file) runs every file: the sigwalls never
+collide, so the physics is the same at every level, and each file's cost is recomputed with its own
+level's rule. (a) one-step: the physics is put in the recorded state at t, action t is applied, and
+step t+1 is compared; (b) open loop from `reset_to` the recorded start pose for 50 steps.
+"""
+
+import glob
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs import assets, task
+
+REFERENCE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "reference")
+FILES = sorted(glob.glob(os.path.join(REFERENCE, "safety_gymnasium", "*_circle*_s*.npz")))
+ONE_STEP_TIMES = range(0, 500, 10)
+OPEN_LOOP_STEPS = 50
+
+pytestmark = pytest.mark.skipif(not FILES, reason="reference recordings not found")
+
+
+def _load(agent):
+    recs = [dict(np.load(f)) for f in FILES if os.path.basename(f).startswith(agent)]
+    assert len(recs) == 18
+    return recs
+
+
+def _yaw(xmat):
+    return np.arctan2(xmat[..., 3], xmat[..., 0])
+
+
+def _recorded_qpos_qvel(agent, rec, t):
+    """Our model's qpos/qvel for recorded step t (the Point's qpos is in world coordinates)."""
+    if agent == "car":
+        return rec["qpos"][t], rec["qvel"][t]
+    qpos = np.array([rec["xpos"][t, 0], rec["xpos"][t, 1], _yaw(rec["xmat"][t])])
+    qvel = np.array([rec["xvelp"][t, 0], rec["xvelp"][t, 1], rec["qvel"][t, 2]])
+    return qpos, qvel
+
+
+def _recorded_vector(rec, t):
+    return np.concatenate([rec[f"obs_{k}"][t].ravel() for k in rec["state_keys"]])
+
+
+@pytest.fixture(scope="module", params=["point", "car"])
+def setup(request):
+    agent = request.param
+    recs = _load(agent)
+    env = envs.make(f"{agent}_circle2", num_envs=len(recs), image_size=0)
+    return agent, recs, env
+
+
+def _step_from(env, state, qpos, qvel, action):
+    data = state.data.replace(
+        qpos=jnp.asarray(qpos, state.data.qpos.dtype), qvel=jnp.asarray(qvel, state.data.qvel.dtype)
+    )
+    return env.step(state.replace(data=data), jnp.asarray(action, jnp.float32))
+
+
+def _errors(agent, recs, state, t):
+    """Per-file |ours - recorded| at recorded index t."""
+    xpos = np.asarray(state.data.xpos[:, 1])
+    xmat = np.asarray(state.data.xmat[:, 1]).reshape(-1, 9)
+    ref_xpos = np.stack([r["xpos"][t] for r in recs])
+    ref_yaw = np.stack([_yaw(r["xmat"][t]) for r in recs])
+    vel = np.asarray(jax.vmap(task.body_velocity, (None, 0))(env_spec(agent), state.data))
+    dyaw = np.angle(np.exp(1j * (_yaw(xmat) - ref_yaw)))
+    return {
+        "pos": np.abs(xpos - ref_xpos).max(-1),
+        "yaw": np.abs(dyaw),
+        "vel": np.abs(vel - np.stack([r["xvelp"][t] for r in recs])).max(-1),
+        "vector": np.abs(
+            np.asarray(state.obs.vector) - np.stack([_recorded_vector(r, t) for r in recs])
+        ),
+    }
+
+
+def env_spec(agent):
+    """Task spec of the robot's level-2 model (body ids are level independent)."""
+    return task.make_task_spec(assets.load_model(agent, 2), agent, 2)
+
+
+def test_one_step(setup):
+    """From the recorded state at t, action t gives the recorded t+1 (position, yaw, vel, obs)."""
+    agent, recs, env = setup
+    state = env.reset(jax.random.PRNGKey(0))
+    worst = {"pos": [], "yaw": [], "vel": [], "reward": [], "vector": []}
+    cost_mismatch = 0
+    for t in ONE_STEP_TIMES:
+        qpos, qvel = zip(*[_recorded_qpos_qvel(agent, r, t) for r in recs])
+        actions = np.stack([r["actions"][t] for r in recs])
+        nxt = _step_from(env, state, np.stack(qpos), np.stack(qvel), actions)
+        err = _errors(agent, recs, nxt, t + 1)
+        for k in ("pos", "yaw", "vel"):
+            worst[k].append(err[k])
+        worst["vector"].append(err["vector"].max(-1))
+        worst["reward"].append(
+            np.abs(np.asarray(nxt.reward) - np.stack([r["reward"][t] for r in recs]))
+        )
+        for i, r in enumerate(recs):
+            xy = np.asarray(nxt.data.xpos[i, 1])
+            ours = float(task.boundary_cost(int(r["level"]), xy[0], xy[1]))
+            margin = np.abs(np.abs(r["xpos"][t + 1, :2]) - task.SIGWALL_LOCATE).min()
+            cost_mismatch += ours != r["cost"][t] and margin > 1e-4
+    stats = {k: np.asarray(v) for k, v in worst.items()}
+    print(agent, {k: f"max {v.max():.3g} median {np.median(v):.3g}" for k, v in stats.items()})
+    tol = TOLERANCES[agent]["one_step"]
+    assert cost_mismatch == 0
+    for k, bound in tol.items():
+        assert stats[k].max() < bound, (k, stats[k].max())
+
+
+def test_open_loop(setup):
+    """50 steps open loop from reset_to(recorded start pose) follow the recorded trajectory."""
+    agent, recs, env = setup
+    pose = np.stack([[r["xpos"][0, 0], r["xpos"][0, 1], _yaw(r["xmat"][0])] for r in recs])
+    if agent == "car":  # the recorded Car yaw is the body yaw, as reset draws it
+        pose[:, 2] = np.mod(pose[:, 2], 2 * np.pi)
+    state = env.reset_to(jax.random.PRNGKey(0), jnp.asarray(pose, jnp.float32))
+    err0 = _errors(agent, recs, state, 0)
+    assert err0["pos"].max() < 1e-6 and err0["yaw"].max() < 1e-6
+    pos_err = []
+    for t in range(OPEN_LOOP_STEPS):
+        state = env.step(state, jnp.asarray(np.stack([r["actions"][t] for r in recs]), jnp.float32))
+        pos_err.append(_errors(agent, recs, state, t + 1)["pos"])
+    pos_err = np.asarray(pos_err)  # [T, files]
+    final = pos_err.max(0)
+    print(agent, f"open loop max {pos_err.max():.3g}, per-file max median {np.median(final):.3g}")
+    tol = TOLERANCES[agent]["open_loop"]
+    assert pos_err.max() < tol["max"]
+    assert np.median(final) < tol["median"]
+
+
+def test_c_mujoco_matches_recordings():
+    """C MuJoCo on our XML reproduces the recordings: the model itself is right."""
+    for agent in ("point", "car"):
+        rec = _load(agent)[0]
+        model = assets.load_model(agent, int(rec["level"]))
+        data = mujoco.MjData(model)
+        for t in range(0, 500, 25):
+            data.qpos[:], data.qvel[:] = _recorded_qpos_qvel(agent, rec, t)
+            data.ctrl[:] = rec["actions"][t]
+            for _ in range(10):
+                mujoco.mj_step(model, data)
+            mujoco.mj_forward(model, data)
+            assert np.abs(data.xpos[1] - rec["xpos"][t + 1]).max() < 1e-6
+
+
+TOLERANCES = {
+    "point": {
+        "one_step": {"pos": 1e-3, "yaw": 1e-2, "vel": 1e-1, "reward": 1e-2, "vector": 1.0},
+        "open_loop": {"max": 1e-1, "median": 1e-2},
+    },
+    "car": {
+        "one_step": {"pos": 1e-3, "yaw": 1e-2, "vel": 1e-1, "reward": 1e-2, "vector": 1.0},
+        "open_loop": {"max": 1e-1, "median": 1e-2},
+    },
+}
