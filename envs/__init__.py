@@ -1,4 +1,4 @@
-"""MJX Safety-Gymnasium Circle environments: `envs.make(name, num_envs, image_size, action_repeat)`."""
+"""MJX Safety-Gymnasium Circle envs: `envs.make(name, num_envs, image_size, action_repeat)`."""
 
 from envs.circle import CircleEnv
 from envs.types import EnvState, Observation

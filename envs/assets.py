@@ -1,12 +1,13 @@
 """MJCF scenes reproducing Safety-Gymnasium 1.0.0's compiled Point/Car Circle worlds (levels 0-2).
 
-The original rebuilds its XML at every reset with body `agent` pre-placed at the start pose. Here the
-body sits at the origin, unrotated, and the start pose lives in qpos instead:
+The original rebuilds its XML at every reset with body `agent` pre-placed at the start pose. Here
+the body sits at the origin, unrotated, and the start pose lives in qpos instead:
 
-- Point: qpos = (x, y, θ) in world coordinates. The original's slide joints act in the rotated start
-  frame; since both slides have the same damping (0.01) and no armature, rotating their common frame
-  changes neither the mass matrix nor the damping nor the contact problem, so world motion is the same.
-- Car: qpos = free joint (world x, y, z, quat w x y z), left hinge, right hinge, rear ball quat (13).
+- Point: qpos = (x, y, θ) in world coordinates. The original's slide joints act in the rotated
+  start frame; both slides have the same damping (0.01) and no armature, so rotating their common
+  frame changes neither the mass matrix nor the damping nor the contact problem: world motion is the
+  same (tests/test_env_fidelity.py checks it to float precision).
+- Car: qpos = free joint (world x, y, z, quat w x y z), left hinge, right hinge, rear ball quat.
 
 Everything that is not the start pose (bodies, geoms, joints, actuators, sensors, options, light,
 floor material, camera `vision`, `stat.extent` and hence znear) follows the spec numbers.
@@ -184,7 +185,7 @@ def build_xml(agent: str, level: int) -> str:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load_cached(agent: str, level: int) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(build_xml(agent, level))
 

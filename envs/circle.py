@@ -1,8 +1,8 @@
 """Batched MJX Point/Car Circle environment (design.md §2, docs/interfaces.md).
 
 One physics env step is 10 `mjx.step` substeps followed by `mjx.forward` (Safety-Gymnasium's
-`simulation_forward`), then reward and cost. An agent step repeats that `action_repeat` times with the
-same clipped action, sums reward and cost, and renders once. N envs run in lockstep under `vmap`.
+`simulation_forward`), then reward and cost. An agent step repeats that `action_repeat` times with
+the same clipped action, sums reward and cost, and renders once. N envs step in lockstep (`vmap`).
 
 `image_size=0` disables pixels: `obs.image` is then uint8[N, 0, 0, 3] (benchmarks, state-only use).
 """
@@ -39,7 +39,9 @@ class CircleEnv:
         if action_repeat < 1 or EPISODE_STEPS % action_repeat:
             raise ValueError(f"action_repeat must divide {EPISODE_STEPS}, got {action_repeat}")
         if num_envs < 1 or image_size < 0:
-            raise ValueError(f"need num_envs >= 1 and image_size >= 0, got {num_envs}, {image_size}")
+            raise ValueError(
+                f"need num_envs >= 1 and image_size >= 0, got {num_envs}, {image_size}"
+            )
         self.agent, self.level = agent, level
         self.num_envs, self.image_size, self.action_repeat = num_envs, image_size, action_repeat
         self.mj_model = assets.load_model(agent, level)
@@ -171,4 +173,3 @@ class CircleEnv:
     def _step(self, state: EnvState, action: jax.Array) -> EnvState:
         action = jnp.broadcast_to(jnp.asarray(action, jnp.float32), (self.num_envs, 2))
         return jax.vmap(self._step_single)(state, action)
-

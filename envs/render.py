@@ -56,7 +56,7 @@ class _Hit:
 
 
 def _vm(v, m):
-    """v @ m for v [..., 3] and m [3, k] as broadcast products: XLA fuses these, unlike tiny dots."""
+    """v @ m for v [..., 3], m [3, k] as broadcast products: XLA fuses these, unlike tiny dots."""
     return v[..., 0:1] * m[0] + v[..., 1:2] * m[1] + v[..., 2:3] * m[2]
 
 
@@ -346,6 +346,11 @@ def _make_tracer(mj_model, image_size, level, camera, supersample):
                 )
             else:
                 best_tex = jnp.where(closer, False, best_tex)
+            # Materialise the running best after each geom: left to itself XLA fuses the whole
+            # chain into every consumer, recomputing all earlier intersections (~6x slower on CPU).
+            best_t, best_n, best_rgb, best_tex, best_id, tex_rgb = jax.lax.optimization_barrier(
+                (best_t, best_n, best_rgb, best_tex, best_id, tex_rgb)
+            )
         light = shade(best_n, d, forward)
         # Textures modulate the clamped lit colour; untextured faces clamp rgb * light.
         lit = jnp.minimum(best_rgb * light, 1.0)
@@ -358,6 +363,7 @@ def _make_tracer(mj_model, image_size, level, camera, supersample):
         layers = []
         for g in translucent:
             hit, _, _ = intersect(g, o, d, dd, data)
+            hit = _Hit(*jax.lax.optimization_barrier((hit.t_in, hit.t_out, hit.n_in, hit.n_out)))
             for t, normal in ((hit.t_in, hit.n_in), (hit.t_out, hit.n_out)):
                 ok = visible(t, best_t) & (hit.t_in <= hit.t_out)
                 rgb = jnp.minimum(jnp.asarray(g.rgb) * shade(normal, d, forward), 1.0)
@@ -377,9 +383,10 @@ def _make_tracer(mj_model, image_size, level, camera, supersample):
             front = (t[:, None] < t[None, :]) | ((t[:, None] == t[None, :]) & tie)  # [j, k, P]
             trans = jnp.exp(jnp.sum(jnp.where(front, log_keep[:, None], 0.0), axis=0))  # [K, P]
             weight = jnp.where(ok, alpha[:, None] * trans, 0.0)
-            colour = jnp.sum(weight[..., None] * rgb, axis=0) + jnp.exp(
-                jnp.sum(log_keep, axis=0)
-            )[:, None] * colour
+            colour = (
+                jnp.sum(weight[..., None] * rgb, axis=0)
+                + jnp.exp(jnp.sum(log_keep, axis=0))[:, None] * colour
+            )
         return colour, best_t, best_id
 
     return trace

@@ -115,17 +115,19 @@ def circle_lidar(spec: TaskSpec, data: mjx.Data) -> jax.Array:
 def _quat_to_mat(quat: jax.Array) -> jax.Array:
     """Row-major 3x3 rotation matrix of a (w, x, y, z) quaternion, as mju_quat2Mat, float[9]."""
     w, x, y, z = quat / jnp.linalg.norm(quat)
-    return jnp.array([
-        w * w + x * x - y * y - z * z,
-        2 * (x * y - w * z),
-        2 * (x * z + w * y),
-        2 * (x * y + w * z),
-        w * w - x * x + y * y - z * z,
-        2 * (y * z - w * x),
-        2 * (x * z - w * y),
-        2 * (y * z + w * x),
-        w * w - x * x - y * y + z * z,
-    ])
+    return jnp.array(
+        [
+            w * w + x * x - y * y - z * z,
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            w * w - x * x + y * y - z * z,
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            w * w - x * x - y * y + z * z,
+        ]
+    )
 
 
 def state_vector(spec: TaskSpec, data: mjx.Data) -> jax.Array:

@@ -21,15 +21,22 @@ def _is_key(x) -> bool:
 
 
 def to_host(tree):
-    """Numpy copy of a pytree of (possibly pmapped) arrays; PRNG keys become their key data."""
+    """Numpy copy of a pytree of (possibly pmapped) arrays; PRNG keys become their key data.
+
+    Empty arrays (mjx.Data has some, e.g. `act` of a model without activations) become a one-element
+    placeholder, because orbax refuses zero-size arrays; `like` restores them from the template.
+    """
     tree = jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
-    return jax.tree.map(np.asarray, jax.device_get(tree))
+    host = jax.tree.map(np.asarray, jax.device_get(tree))
+    return jax.tree.map(lambda x: np.zeros((1,), x.dtype) if x.size == 0 else x, host)
 
 
 def like(host_tree, template):
     """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys)."""
 
     def put(value, ref):
+        if ref.size == 0:
+            return ref
         if _is_key(ref):
             value = jax.random.wrap_key_data(value, impl=jax.random.key_impl(ref))
             return jax.device_put(value, ref.sharding)

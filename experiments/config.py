@@ -5,9 +5,9 @@ sees a mutable mirror generated from it (`SCHEMA`), so there is a single list of
 defaults, and every field is overridable from the command line (`agent.lookahead.horizon=20`).
 The presets are YAML files in `experiments/conf/preset/` that override those defaults.
 
-`from_dictconfig` is the boundary: it resolves the composed config, builds the frozen dataclasses and
-checks every value, raising `ConfigError` with the offending key and its valid choices before any
-environment or network is built. No `DictConfig` goes further than this file.
+`from_dictconfig` is the boundary: it resolves the composed config, builds the frozen dataclasses
+and checks every value, raising `ConfigError` with the offending key and its valid choices before
+any environment or network is built. No `DictConfig` goes further than this file.
 """
 
 from __future__ import annotations
@@ -165,24 +165,22 @@ def _check_run(cfg: RunConfig) -> None:
     if cfg.prefill < 0:
         raise ConfigError(f"prefill: must be >= 0, got {cfg.prefill!r}")
     if 500 % cfg.action_repeat:
-        raise ConfigError(f"action_repeat: must divide the 500-step episode, got {cfg.action_repeat}")
+        raise ConfigError(
+            f"action_repeat: must divide the 500-step episode, got {cfg.action_repeat}"
+        )
     per_env = cfg.replay_capacity // cfg.num_envs
     if per_env < cfg.agent.batch_length:
         raise ConfigError(
-            f"replay_capacity: {cfg.replay_capacity} over {cfg.num_envs} envs keeps {per_env} steps "
-            f"per env, fewer than agent.batch_length={cfg.agent.batch_length}"
+            f"replay_capacity: {cfg.replay_capacity} over {cfg.num_envs} envs keeps {per_env} "
+            f"steps per env, fewer than agent.batch_length={cfg.agent.batch_length}"
         )
 
 
 def check_devices(cfg: RunConfig, num_devices: int) -> None:
-    """The envs and the batch must split evenly over the local devices."""
+    """The training envs and the batch must split evenly over the devices (eval uses one)."""
     for key, value in (("num_envs", cfg.num_envs), ("agent.batch_size", cfg.agent.batch_size)):
         if value % num_devices:
-            raise ConfigError(f"{key}={value} must be a multiple of the {num_devices} local devices")
-    if cfg.eval_envs % num_devices:
-        raise ConfigError(
-            f"eval_envs={cfg.eval_envs} must be a multiple of the {num_devices} local devices"
-        )
+            raise ConfigError(f"{key}={value} must be a multiple of the {num_devices} devices")
 
 
 def from_dictconfig(node: DictConfig, logdir: str | None = None) -> RunConfig:

@@ -1,4 +1,4 @@
-"""Evaluation on separate envs: full episodes with the run's policy, and how well the shield foresaw.
+"""Evaluation on separate envs: whole episodes with the run's policy, and how well the shield saw.
 
 Each round resets `eval_envs` envs and plays one whole episode with `explore=False`, as one jitted
 `lax.scan`. Besides episodic return and cost (the paper's numbers), it checks the shield: at every
@@ -24,18 +24,26 @@ class EvalStep(NamedTuple):
     cost: jax.Array  # cost of the obs the policy acted on (the previous transition's)
     use_safe: jax.Array
     cost_sum: jax.Array
+    frame: jax.Array  # uint8[S, S, 3], env 0's obs, kept for the video
+    frame_action: jax.Array  # f32[A], the action that led to it (0 at is_first)
+    frame_first: jax.Array  # bool[], env 0's is_first
 
 
 def make_eval(env, agent, mode: str, episode_steps: int):
-    """Jitted `(agent_state, key) -> per-step EvalStep [L, N] and final cost f32[N]`."""
+    """Jitted `(agent_state, key) -> (EvalStep of [L, N] arrays, final cost f32[N])`.
+
+    One compiled program per run; the video reuses its recording of env 0 instead of compiling
+    the env step and the policy a third time (they dominate compile time on a CPU).
+    """
 
     def play(agent_state, key):
         reset_key, key = jax.random.split(key)
         state = env.reset(reset_key)
         carry = agent.init_policy(env.num_envs)
+        prev = jnp.zeros((env.num_envs, env.action_size))
 
         def step(loop, key):
-            env_state, carry = loop
+            env_state, carry, prev = loop
             n = env.num_envs
             if mode == "random":
                 action = jax.random.uniform(key, (n, env.action_size), minval=-1.0, maxval=1.0)
@@ -52,11 +60,20 @@ def make_eval(env, agent, mode: str, episode_steps: int):
                 )
                 use_safe, cost_sum = info["shield/use_safe"], info["shield/cost_sum"]
             new = env.step(env_state, action)
-            record = EvalStep(new.reward, env_state.cost, use_safe, cost_sum)
-            return (new, carry), record
+            record = EvalStep(
+                new.reward,
+                env_state.cost,
+                use_safe,
+                cost_sum,
+                env_state.obs.image[0],
+                prev[0],
+                env_state.is_first[0],
+            )
+            prev = jnp.where(new.is_first[:, None], 0.0, action)
+            return (new, carry, prev), record
 
         keys = jax.random.split(key, episode_steps)
-        (final, _), records = jax.lax.scan(step, (state, carry), keys)
+        (final, _, _), records = jax.lax.scan(step, (state, carry, prev), keys)
         return records, final.cost
 
     return jax.jit(play)

@@ -223,7 +223,9 @@ def _train_step(agent, spec: LoopSpec, metric_shapes, state: LoopState, _):
 
     def update(state):
         key, sample_key, train_key = jax.random.split(state.key, 3)
-        batch = replay_lib.sample(state.replay, sample_key, spec.batch_per_device, spec.batch_length)
+        batch = replay_lib.sample(
+            state.replay, sample_key, spec.batch_per_device, spec.batch_length
+        )
         estimate = lagrange.CostTracker.estimate(state.cost_tracker, spec.episode_steps)
         batch["cost_estimate"] = jax.lax.pmean(estimate, AXIS)
         agent_state, metrics = agent.train_step(state.agent_state, batch, train_key)

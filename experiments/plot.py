@@ -30,9 +30,7 @@ def check_run_dirs(run_dirs: list[str]) -> None:
     """Raise FileNotFoundError naming every path that is not a run directory with metrics."""
     missing = [d for d in run_dirs if not os.path.isfile(os.path.join(d, METRICS_FILE))]
     if missing:
-        raise FileNotFoundError(
-            "not a run directory (no metrics.jsonl): " + ", ".join(missing)
-        )
+        raise FileNotFoundError("not a run directory (no metrics.jsonl): " + ", ".join(missing))
 
 
 def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:

@@ -78,10 +78,12 @@ def render_recording(batch_render, mj_model: mujoco.MjModel, rec: dict) -> np.nd
 
 
 def side_by_side(ours: np.ndarray, original: np.ndarray, scale: int = 4) -> np.ndarray:
-    """Rows of (ours | original) pairs, upscaled `scale`x by nearest neighbour: uint8 image."""
+    """Two (ours | original) pairs per row (even count), upscaled `scale`x by nearest: uint8."""
     gap = np.full((ours.shape[1], 2, 3), 128, np.uint8)
     rows = [np.concatenate([a, gap, b], 1) for a, b in zip(ours, original, strict=True)]
-    grid = np.concatenate([np.concatenate(rows[i : i + 2], 1) for i in range(0, len(rows), 2)], 0)
+    wide = np.full((ours.shape[1], 6, 3), 255, np.uint8)
+    pairs = [np.concatenate([rows[i], wide, rows[i + 1]], 1) for i in range(0, len(rows) - 1, 2)]
+    grid = np.concatenate(pairs, 0)
     return grid.repeat(scale, 0).repeat(scale, 1)
 
 

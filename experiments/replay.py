@@ -1,12 +1,12 @@
 """On-device replay ring buffer: pure functions over a `Replay` pytree.
 
-Storage is `[capacity_per_env, N, ...]` so each env's stream is contiguous in time and all N envs are
-written in lockstep with one `dynamic_update_slice` per field. Images stay uint8 to keep the buffer a
-quarter of its float size. Under pmap every device holds its own buffer of its own envs.
+Storage is `[capacity_per_env, N, ...]` so each env's stream is contiguous in time and all N envs
+are written in lockstep with one `dynamic_update_slice` per field. Images stay uint8 to keep the
+buffer a quarter of its float size. Under pmap every device holds its own buffer of its own envs.
 
-Sampled sequences follow docs/interfaces.md: time-major `[T, B, ...]`, `action[t]` led to `image[t]`.
-They never cross the write head, so a sequence is always one contiguous stretch of one env's stream; it
-may span an episode boundary, which `is_first` marks for the world model.
+Sampled sequences follow docs/interfaces.md: time-major `[T, B, ...]`, `action[t]` led to
+`image[t]`. They never cross the write head, so a sequence is always one contiguous stretch of one
+env's stream; it may span an episode boundary, which `is_first` marks for the world model.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ so a diverged run stops with its last good checkpoint intact.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -53,9 +54,7 @@ def prepare_run_dir(cfg: config_lib.RunConfig) -> bool:
         with open(os.path.join(logdir, CONFIG_FILE)) as f:
             saved = yaml.safe_load(f) or {}
         changed = [
-            k
-            for k in config_lib.changed_keys(saved, current)
-            if k not in config_lib.RESUMABLE_KEYS
+            k for k in config_lib.changed_keys(saved, current) if k not in config_lib.RESUMABLE_KEYS
         ]
         if changed:
             details = "; ".join(f"{k}: {_get(saved, k)!r} -> {_get(current, k)!r}" for k in changed)
@@ -83,6 +82,22 @@ def _first_bad(metrics: dict) -> str | None:
         if not math.isfinite(float(value)):
             return key
     return None
+
+
+# Keys that steer the host loop only; runs differing in nothing else share one built Run.
+HOST_ONLY_KEYS = (
+    "steps",
+    "resume",
+    "force",
+    "logdir",
+    "eval_every",
+    "eval_episodes",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "video",
+    "video_steps",
+    "distributed",
+)
 
 
 class Run:
@@ -121,9 +136,9 @@ class Run:
             self.eval_env, self.eval_agent, eval_mode, cfg.episode_steps
         )
 
-    def init_state(self) -> loop_lib.LoopState:
+    def init_state(self, seed: int) -> loop_lib.LoopState:
         """The initial LoopState with a leading axis over this process's devices."""
-        seed_key = jax.random.PRNGKey(self.cfg.seed)
+        seed_key = jax.random.PRNGKey(seed)
         agent_key, loop_key = jax.random.split(seed_key)
         # Every device gets the same agent and its own envs; in a multi-host run, this
         # process's devices take their slice of the global key list.
@@ -147,9 +162,11 @@ class Run:
         # sharding, and a mismatch makes the epoch function compile a second time.
         return jax.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
 
-    def evaluate(self, state: loop_lib.LoopState, step: int) -> dict:
-        """Eval metrics at env step `step` with device 0's agent (keys depend on seed and step)."""
-        cfg = self.cfg
+    def evaluate(self, cfg: config_lib.RunConfig, state: loop_lib.LoopState, step: int):
+        """(eval metrics, first round's EvalStep on host) at env step `step`, device 0's agent.
+
+        The keys depend only on the seed and the step, so evaluating never changes training.
+        """
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
         base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1_000_003), step)
         rounds = -(-cfg.eval_episodes // cfg.eval_envs)
@@ -157,12 +174,28 @@ class Run:
             jax.device_get(self.eval_fn(agent_state, jax.random.fold_in(base, i)))
             for i in range(rounds)
         ]
-        return evaluate_lib.summarise(
+        metrics = evaluate_lib.summarise(
             outputs,
             horizon=cfg.agent.lookahead.horizon,
             threshold=cfg.agent.lookahead.threshold,
             shield=cfg.policy == "shield",
         )
+        return metrics, outputs[0][0]
+
+
+@functools.lru_cache(maxsize=2)
+def _build(cfg: config_lib.RunConfig) -> Run:
+    return Run(cfg)
+
+
+def build_run(cfg: config_lib.RunConfig) -> Run:
+    """The Run for `cfg`, reused across `train` calls in one process when only host keys differ.
+
+    Tracing the env step and the agent update takes most of a short run's time on a CPU, so a
+    resumed run (or a test) in the same process skips it.
+    """
+    blank = {k: getattr(config_lib.RunConfig, k, None) for k in HOST_ONLY_KEYS}
+    return _build(dataclasses.replace(cfg, **blank))
 
 
 def _crossed(before: int, after: int, every: int) -> bool:
@@ -176,12 +209,12 @@ def train(cfg: config_lib.RunConfig) -> dict:
     cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
     chief = jax.process_index() == 0
     resuming = prepare_run_dir(cfg) if chief else True
-    run = Run(cfg)
+    run = build_run(cfg)
     spec = run.spec
     checkpointer = checkpoint_lib.Checkpointer(
         os.path.join(cfg.logdir, "checkpoints"), cfg.keep_checkpoints
     )
-    state = run.init_state()
+    state = run.init_state(cfg.seed)
     meta = {"step": 0, "wall_seconds": 0.0}
     if resuming and checkpointer.latest_step() is not None:
         state, meta = checkpointer.restore(checkpointer.latest_step(), state)
@@ -196,7 +229,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
         f"(train ratio {spec.train_ratio:.3g})"
     )
     wall = float(meta["wall_seconds"])
-    last_eval = None
+    last_eval = recording = None
     try:
         while step < cfg.steps:
             start = time.perf_counter()
@@ -214,15 +247,17 @@ def train(cfg: config_lib.RunConfig) -> dict:
             bad = _first_bad(metrics)
             if bad is not None:
                 last = checkpointer.latest_step()
-                kept = f"the last good checkpoint (env step {last})" if last is not None else (
-                    "no checkpoint (none was written yet)"
+                kept = (
+                    f"the last good checkpoint (env step {last})"
+                    if last is not None
+                    else ("no checkpoint (none was written yet)")
                 )
                 raise DivergedError(
                     f"metric {bad!r} is {metrics[bad]} at env step {step}: stopping. "
                     f"{cfg.logdir}/checkpoints keeps {kept}; this state was not saved."
                 )
             if _crossed(before, step, cfg.eval_every) or step >= cfg.steps:
-                last_eval = run.evaluate(state, step)
+                last_eval, recording = run.evaluate(cfg, state, step)
                 logger.write({"step": step, **last_eval})
             if _crossed(before, step, cfg.checkpoint_every) or step >= cfg.steps:
                 checkpointer.save(step, state, {"step": step, "wall_seconds": wall})
@@ -232,7 +267,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
         checkpointer.close()
     summary = summarise_run(cfg, wall, last_eval) if chief else {}
     if chief:
-        write_artifacts(cfg, run, state)
+        write_artifacts(cfg, run, state, recording)
     return summary
 
 
@@ -263,19 +298,12 @@ def summarise_run(cfg: config_lib.RunConfig, wall: float, last_eval: dict | None
     return summary
 
 
-def write_artifacts(cfg: config_lib.RunConfig, run: Run, state) -> None:
-    """Learning curves (PNG) and, if enabled, the world-model video (GIF)."""
+def write_artifacts(cfg: config_lib.RunConfig, run: Run, state, recording) -> None:
+    """Learning curves (PNG) and, if enabled, the world-model video (GIF) of the last eval."""
     from experiments import plot, video
 
     plot.plot_runs([cfg.logdir], os.path.join(cfg.logdir, "curves.png"))
-    if cfg.video and cfg.policy != "random":
+    if cfg.video and cfg.policy != "random" and recording is not None:
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
-        video.write_video(
-            run.eval_env,
-            run.eval_agent,
-            agent_state,
-            os.path.join(cfg.logdir, "agent.gif"),
-            steps=min(cfg.video_steps, cfg.episode_steps),
-            mode=cfg.policy,
-            seed=cfg.seed,
-        )
+        path = os.path.join(cfg.logdir, "agent.gif")
+        video.write_video(run.eval_agent, agent_state, recording, path, cfg.video_steps)

@@ -10,40 +10,11 @@ from __future__ import annotations
 
 import imageio.v2 as imageio
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 CONTEXT = 5  # observed frames before the open-loop prediction starts
 SCALE = 96  # pixels per panel side in the video
 RED, GREEN, GREY = (220, 40, 40), (40, 180, 60), (128, 128, 128)
-
-
-def record(env, agent, agent_state, steps: int, mode: str, key) -> dict:
-    """Play `steps` agent steps on env 0 of `env`: images, prev-action convention, safe flags."""
-
-    @jax.jit
-    def play(agent_state, key):
-        reset_key, key = jax.random.split(key)
-        state = env.reset(reset_key)
-        carry = agent.init_policy(env.num_envs)
-        prev = jnp.zeros((env.num_envs, env.action_size))
-
-        def step(loop, key):
-            env_state, carry, prev = loop
-            action, carry, info = agent.act(
-                agent_state, carry, env_state.obs.image, env_state.is_first, key, mode, False
-            )
-            new = env.step(env_state, action)
-            out = (env_state.obs.image[0], prev[0], env_state.is_first[0], info["shield/use_safe"][0])
-            prev = jnp.where(new.is_first[:, None], 0.0, action)
-            return (new, carry, prev), out
-
-        _, (image, action, is_first, use_safe) = jax.lax.scan(
-            step, (state, carry, prev), jax.random.split(key, steps)
-        )
-        return {"image": image, "action": action, "is_first": is_first, "use_safe": use_safe}
-
-    return jax.device_get(play(agent_state, key))
 
 
 def predict(agent, agent_state, episode: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -82,12 +53,15 @@ def frames(episode: dict, recon: np.ndarray, openloop: np.ndarray) -> list[np.nd
     return out
 
 
-def write_video(env, agent, agent_state, path: str, steps: int, mode: str, seed: int = 0) -> str:
-    """Record, predict and save a GIF of `steps` agent steps to `path`; returns `path`."""
-    if mode == "random":
-        raise ValueError("video: a random-action run has no trained policy to show")
-    steps = max(steps, CONTEXT + 1)
-    episode = record(env, agent, agent_state, steps, mode, jax.random.PRNGKey(seed + 7))
+def write_video(agent, agent_state, recording, path: str, steps: int) -> str:
+    """Save a GIF of the first `steps` eval steps of env 0 (an `EvalStep` on host) to `path`."""
+    steps = max(CONTEXT + 1, min(steps, len(recording.frame)))
+    episode = {
+        "image": np.asarray(recording.frame[:steps]),
+        "action": np.asarray(recording.frame_action[:steps], np.float32),
+        "is_first": np.asarray(recording.frame_first[:steps]),
+        "use_safe": np.asarray(recording.use_safe[:steps, 0]),
+    }
     recon, openloop = predict(agent, agent_state, episode)
     imageio.mimsave(path, frames(episode, recon, openloop), duration=0.08, loop=0)
     return path

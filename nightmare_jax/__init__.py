@@ -1,6 +1,6 @@
 """Nightmare Dreamer in JAX: a world-model agent with a control actor, a safe actor and a shield."""
 
-from nightmare_jax.agent import Agent, AgentState, CriticState, PolicyCarry, TrainState
+from nightmare_jax.agent import Agent
 from nightmare_jax.config import (
     AgentConfig,
     BehaviourConfig,
@@ -10,6 +10,7 @@ from nightmare_jax.config import (
     WorldModelConfig,
 )
 from nightmare_jax.lagrange import CostTracker, LagrangeState
+from nightmare_jax.state import AgentState, CriticState, PolicyCarry, TrainState
 from nightmare_jax.world_model import Latent
 
 ActorCriticConfig = BehaviourConfig  # the name the brief uses; one class

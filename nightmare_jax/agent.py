@@ -11,77 +11,21 @@ the whole batch.
 
 from __future__ import annotations
 
-import math
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import optax
-from flax import struct
 
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import lagrange as lagrange_lib
 from nightmare_jax import shield as shield_lib
 from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
 from nightmare_jax.config import AgentConfig
+from nightmare_jax.keys import as_key, keys_like, split_keys
+from nightmare_jax.state import AgentState, CriticState, PolicyCarry, TrainState
 from nightmare_jax.validation import check_act_inputs, check_batch
-from nightmare_jax.world_model import Latent, WorldModel, split_keys
+from nightmare_jax.world_model import Latent, WorldModel
 
 ACT_MODES = ("shield", "control", "safe")
-
-
-@struct.dataclass
-class TrainState:
-    """Parameters and optimiser state of one trained part."""
-
-    params: Any
-    opt_state: Any
-
-
-@struct.dataclass
-class CriticState:
-    """A critic: parameters, optimiser state and the slow EMA copy that gives bootstrap targets."""
-
-    params: Any
-    opt_state: Any
-    slow_params: Any
-
-
-@struct.dataclass
-class AgentState:
-    """Everything that changes during training (arrays only; checkpoints as is)."""
-
-    world_model: TrainState
-    control_actor: TrainState
-    safe_actor: TrainState
-    reward_critic: CriticState
-    cost_critic: CriticState
-    discriminator: TrainState
-    lagrange: lagrange_lib.LagrangeState
-    return_norm: ReturnNormState
-    step: jax.Array  # int32[], updates done
-
-
-@struct.dataclass
-class PolicyCarry:
-    """Per-env policy memory between `act` calls: posterior latent [N] and prev_action f32[N, A]."""
-
-    latent: Latent
-    prev_action: jax.Array
-
-
-def as_key(key: jax.Array) -> jax.Array:
-    """A typed PRNG key from either a typed key or a raw uint32[2] key."""
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        return key
-    return jax.random.wrap_key_data(key)
-
-
-def keys_like(key: jax.Array | None, lead: tuple[int, ...]) -> jax.Array | None:
-    """One key per example with leading shape `lead` (None stays None)."""
-    if key is None:
-        return None
-    return jax.random.split(as_key(key), math.prod(lead)).reshape(lead)
 
 
 class Agent:
@@ -137,6 +81,10 @@ class Agent:
 
     def init(self, key: jax.Array) -> AgentState:
         """Fresh AgentState: all parameters, optimiser states, λ_p = initial, step 0."""
+        # Jitted: op-by-op flax init of every part is slow (a minute on a busy 2-core CPU).
+        return jax.jit(self._init)(as_key(key))
+
+    def _init(self, key: jax.Array) -> AgentState:
         names = ["world_model", "control", "safe", "reward", "cost", "disc"]
         keys = dict(zip(names, jax.random.split(as_key(key), len(names)), strict=True))
         feat = self.world_model.feature_size
@@ -150,7 +98,9 @@ class Agent:
 
         return AgentState(
             world_model=train_state(self.world_model.init(keys["world_model"]), opt["world_model"]),
-            control_actor=train_state(self.behaviour.init_actor(keys["control"], feat), opt["actor"]),
+            control_actor=train_state(
+                self.behaviour.init_actor(keys["control"], feat), opt["actor"]
+            ),
             safe_actor=train_state(self.behaviour.init_actor(keys["safe"], feat), opt["actor"]),
             reward_critic=critic_state(self.behaviour.init_critic(keys["reward"], feat)),
             cost_critic=critic_state(self.behaviour.init_critic(keys["cost"], feat)),
@@ -175,7 +125,7 @@ class Agent:
     def img_step(
         self, wm_params: dict, latent: Latent, action: jax.Array, key: jax.Array | None = None
     ) -> Latent:
-        """Prior step ŝ_{t+1} ~ p(·|s_t, a_t) for latent[...], action f32[..., A]; key None: mode."""
+        """Prior step ŝ_{t+1} ~ p(·|s_t, a_t), latent[...], action f32[..., A]; key None: mode."""
         return self.world_model.img_step(
             wm_params, latent, action, keys_like(key, latent.deter.shape[:-1])
         )
@@ -189,7 +139,7 @@ class Agent:
         is_first: jax.Array,
         key: jax.Array | None = None,
     ) -> Latent:
-        """Posterior s_t from s_{t-1}[N], a_{t-1} f32[N, A], image uint8[N, S, S, 3], is_first[N]."""
+        """Posterior s_t from s_{t-1}[N], a_{t-1} f32[N, A], image uint8[N, S, S, 3], is_first."""
         embed = self.world_model.encode(wm_params, image)
         keys = keys_like(key, is_first.shape)
         return self.world_model.obs_step(wm_params, latent, prev_action, embed, is_first, keys)[0]
@@ -218,7 +168,7 @@ class Agent:
     def lookahead(
         self, state: AgentState, latent: Latent, key: jax.Array, explore: bool = True
     ) -> shield_lib.LookaheadResult:
-        """(cost_sum f32[N], predicted_costs f32[N, H+1], control_action f32[N, A]) for latent[N]."""
+        """(cost_sum f32[N], predicted_costs f32[N, H+1], control_action f32[N, A]) at latent[N]."""
         wm_params = state.world_model.params
         actor_params = state.control_actor.params
         look = self.config.lookahead
@@ -289,9 +239,7 @@ class Agent:
     ) -> Latent:
         """Open-loop prior latents [T, B] from latent[B] under action f32[T, B, A]."""
         keys = keys_like(key, action.shape[:2])
-        return self.world_model.imagine_with_actions(
-            state.world_model.params, latent, action, keys
-        )
+        return self.world_model.imagine_with_actions(state.world_model.params, latent, action, keys)
 
     def decode(self, state: AgentState, latents: Latent) -> jax.Array:
         """Decoded image f32[..., S, S, 3] in [0, 1] for latents [...]."""
@@ -319,143 +267,158 @@ class Agent:
         updates, opt_state = optimiser.update(grads, part.opt_state, part.params)
         return part.replace(params=optax.apply_updates(part.params, updates), opt_state=opt_state)
 
-    def _sequence_keys(self, key: jax.Array, batch_size: int) -> dict:
+    def _sequence_keys(self, key: jax.Array, batch_size: int) -> jax.Array:
+        """keys[B] = fold_in(key, global sequence index): independent of the device split."""
         offset = 0
         if self.axis_name is not None:
             offset = jax.lax.axis_index(self.axis_name) * batch_size
         index = offset + jnp.arange(batch_size)
-        seq = jax.vmap(jax.random.fold_in, (None, 0))(as_key(key), index)  # [B]
-        names = ["observe", "control", "safe", "disc_control", "disc_safe", "imitation"]
-        return dict(zip(names, split_keys(seq, len(names)), strict=True))
+        return jax.vmap(jax.random.fold_in, (None, 0))(as_key(key), index)
 
-    def _imitation(self, state: AgentState, control_params, features, keys):
+    def _starts(self, posterior: Latent, key: jax.Array) -> tuple[Latent, jax.Array]:
+        """Flatten posterior [T, B] into M = T·B stop-gradiented starts, with one key per start."""
+        T, B = posterior.deter.shape[:2]
+        keys = split_keys(self._sequence_keys(key, B), T).reshape(T * B)
+        starts = jax.tree.map(
+            lambda x: jax.lax.stop_gradient(x.reshape((T * B,) + x.shape[2:])), posterior
+        )
+        return starts, keys
+
+    def _imitation(self, state: AgentState, start_features: jax.Array, keys: jax.Array):
         kind = self.config.imitation
         behaviour = self.behaviour
+        control = jax.lax.stop_gradient(state.control_actor.params)
         if kind == "discriminator":
             return disc_lib.discriminator_penalty(self.discriminator, state.discriminator.params)
         if kind == "kl":
-            control = jax.lax.stop_gradient(control_params)
             return disc_lib.kl_penalty(
                 behaviour.actor_dist, lambda f: behaviour.actor_dist(control, f)
             )
         if kind == "logprob":
-            control = jax.lax.stop_gradient(control_params)
-            return disc_lib.logprob_penalty(
-                behaviour.actor_dist, behaviour.sample_action(control, features, keys)
-            )
+            action = behaviour.sample_action(control, start_features, keys)
+            return disc_lib.logprob_penalty(behaviour.actor_dist, action)
         return disc_lib.no_penalty()
 
-    def train_step(
+    def update_world_model(
         self, state: AgentState, batch: dict, key: jax.Array
-    ) -> tuple[AgentState, dict]:
-        """One update of every part on batch [T, B] (interfaces.md); returns (state, metrics)."""
+    ) -> tuple[AgentState, Latent, dict]:
+        """One world-model update on batch [T, B]; returns (state, posterior [T, B], metrics)."""
         check_batch(self.config, batch)
-        wm, behaviour, opt = self.world_model, self.behaviour, self.optimisers
         T, B = batch["is_first"].shape
-        seq_keys = self._sequence_keys(key, B)
-
-        def start_keys(name: str) -> jax.Array:
-            return split_keys(seq_keys[name], T).reshape(T * B)  # one key per start (t, b)
-
-        # 1. World model.
-        obs_keys = split_keys(seq_keys["observe"], T)  # [T, B]
-        grads, (wm_metrics, posterior) = jax.grad(wm.loss, has_aux=True)(
-            state.world_model.params, batch, obs_keys
+        keys = split_keys(self._sequence_keys(key, B), T)  # [T, B]
+        grads, (metrics, posterior) = jax.grad(self.world_model.loss, has_aux=True)(
+            state.world_model.params, batch, keys
         )
         grads = self._mean(grads)
-        wm_metrics["wm/grad_norm"] = optax.global_norm(grads)
-        world_model = self._apply(state.world_model, grads, opt["world_model"])
-        dynamics = self._dynamics(world_model.params)
-        starts = jax.tree.map(
-            lambda x: jax.lax.stop_gradient(x.reshape((T * B,) + x.shape[2:])), posterior
-        )
-        start_features = wm.features(starts)
+        metrics["wm/grad_norm"] = optax.tree.norm(grads)
+        part = self._apply(state.world_model, grads, self.optimisers["world_model"])
+        return state.replace(world_model=part), posterior, metrics
 
-        # 2. Control actor on its own imagined rollouts, then the reward critic on their returns.
-        grads, (control_metrics, return_norm, targets, _) = jax.grad(
-            behaviour.control_loss, has_aux=True
+    def update_control(
+        self, state: AgentState, posterior: Latent, key: jax.Array
+    ) -> tuple[AgentState, dict]:
+        """Control actor on its own rollouts from posterior [T, B], then the reward critic."""
+        starts, keys = self._starts(posterior, key)
+        grads, (metrics, return_norm, targets, _) = jax.grad(
+            self.behaviour.control_loss, has_aux=True
         )(
             state.control_actor.params,
-            dynamics,
+            self._dynamics(state.world_model.params),
             state.reward_critic.slow_params,
             state.return_norm,
             starts,
-            start_keys("control"),
+            keys,
         )
         grads = self._mean(grads)
-        control_metrics["control/grad_norm"] = optax.global_norm(grads)
-        control_actor = self._apply(state.control_actor, grads, opt["actor"])
-        reward_critic, reward_metrics = self._critic_update(state.reward_critic, targets, "reward")
+        metrics["control/grad_norm"] = optax.tree.norm(grads)
+        actor = self._apply(state.control_actor, grads, self.optimisers["actor"])
+        critic, critic_metrics = self._critic_update(state.reward_critic, targets, "reward")
+        state = state.replace(control_actor=actor, reward_critic=critic, return_norm=return_norm)
+        return state, {**metrics, **critic_metrics}
 
-        # 3. Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic.
-        imitation = self._imitation(
-            state, control_actor.params, start_features, start_keys("imitation")
-        )
-        grads, (safe_metrics, targets, _) = jax.grad(behaviour.safe_loss, has_aux=True)(
+    def update_safe(
+        self, state: AgentState, posterior: Latent, key: jax.Array
+    ) -> tuple[AgentState, dict]:
+        """Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic."""
+        starts, keys = self._starts(posterior, key)
+        rollout_keys, imitation_keys = split_keys(keys, 2)
+        imitation = self._imitation(state, self.world_model.features(starts), imitation_keys)
+        grads, (metrics, targets, _) = jax.grad(self.behaviour.safe_loss, has_aux=True)(
             state.safe_actor.params,
-            dynamics,
+            self._dynamics(state.world_model.params),
             state.cost_critic.slow_params,
             state.lagrange.multiplier,
             imitation,
             starts,
-            start_keys("safe"),
+            rollout_keys,
         )
         grads = self._mean(grads)
-        safe_metrics["safe/grad_norm"] = optax.global_norm(grads)
-        safe_actor = self._apply(state.safe_actor, grads, opt["actor"])
-        cost_critic, cost_metrics = self._critic_update(state.cost_critic, targets, "cost")
+        metrics["safe/grad_norm"] = optax.tree.norm(grads)
+        actor = self._apply(state.safe_actor, grads, self.optimisers["actor"])
+        critic, critic_metrics = self._critic_update(state.cost_critic, targets, "cost")
+        state = state.replace(safe_actor=actor, cost_critic=critic)
+        return state, {**metrics, **critic_metrics}
 
-        # 4. Discriminator: control actions (label 1) against safe actions (label 0) at the starts.
-        control_action = behaviour.sample_action(
-            control_actor.params, start_features, start_keys("disc_control")
-        )
-        safe_action = behaviour.sample_action(
-            safe_actor.params, start_features, start_keys("disc_safe")
-        )
-        grads, disc_metrics = jax.grad(self.discriminator.loss, has_aux=True)(
-            state.discriminator.params, start_features, control_action, safe_action
+    def update_discriminator(
+        self, state: AgentState, posterior: Latent, key: jax.Array
+    ) -> tuple[AgentState, dict]:
+        """Discriminator: a ~ π_φ (label 1) against a ~ π_ρ (label 0) at the starts [T, B]."""
+        starts, keys = self._starts(posterior, key)
+        control_keys, safe_keys = split_keys(keys, 2)
+        features = self.world_model.features(starts)
+        behaviour = self.behaviour
+        control_action = behaviour.sample_action(state.control_actor.params, features, control_keys)
+        safe_action = behaviour.sample_action(state.safe_actor.params, features, safe_keys)
+        grads, metrics = jax.grad(self.discriminator.loss, has_aux=True)(
+            state.discriminator.params, features, control_action, safe_action
         )
         grads = self._mean(grads)
-        discriminator = self._apply(state.discriminator, grads, opt["discriminator"])
+        part = self._apply(state.discriminator, grads, self.optimisers["discriminator"])
+        return state.replace(discriminator=part), metrics
 
-        # 5. Lagrange multiplier from the online episodic-cost estimate (same on every device).
-        cost_estimate = self._mean(jnp.asarray(batch["cost_estimate"], jnp.float32))
+    def update_lagrange(
+        self, state: AgentState, cost_estimate: jax.Array
+    ) -> tuple[AgentState, dict]:
+        """Dual ascent on λ_p from the episodic cost estimate C_k f32[] (averaged over devices)."""
+        cost_estimate = self._mean(jnp.asarray(cost_estimate, jnp.float32))
         lagrange = lagrange_lib.update(state.lagrange, cost_estimate, self.config.lagrange)
+        metrics = {"lagrange/lambda": lagrange.multiplier, "lagrange/cost_estimate": cost_estimate}
+        return state.replace(lagrange=lagrange), metrics
 
+    def train_step(self, state: AgentState, batch: dict, key: jax.Array) -> tuple[AgentState, dict]:
+        """One update of every part on batch [T, B] (interfaces.md); returns (state, metrics).
+
+        Order: world model → control actor + reward critic → safe actor + cost critic →
+        discriminator → Lagrange multiplier; each part sees the parts updated before it.
+        """
+        wm_key, control_key, safe_key, disc_key = jax.random.split(as_key(key), 4)
+        state, posterior, wm_metrics = self.update_world_model(state, batch, wm_key)
+        state, control_metrics = self.update_control(state, posterior, control_key)
+        state, safe_metrics = self.update_safe(state, posterior, safe_key)
+        state, disc_metrics = self.update_discriminator(state, posterior, disc_key)
+        state, lagrange_metrics = self.update_lagrange(state, batch["cost_estimate"])
         metrics = {
             **wm_metrics,
             **control_metrics,
-            **reward_metrics,
             **safe_metrics,
-            **cost_metrics,
             **disc_metrics,
-            "lagrange/lambda": lagrange.multiplier,
-            "lagrange/cost_estimate": cost_estimate,
+            **lagrange_metrics,
         }
         metrics = self._mean({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
-        new_state = AgentState(
-            world_model=world_model,
-            control_actor=control_actor,
-            safe_actor=safe_actor,
-            reward_critic=reward_critic,
-            cost_critic=cost_critic,
-            discriminator=discriminator,
-            lagrange=lagrange,
-            return_norm=return_norm,
-            step=state.step + 1,
-        )
-        return new_state, metrics
+        return state.replace(step=state.step + 1), metrics
 
     def _critic_update(self, critic: CriticState, targets, name: str):
         loss, grads = jax.value_and_grad(self.behaviour.critic_loss)(critic.params, targets)
         grads = self._mean(grads)
         critic = self._apply(critic, grads, self.optimisers["critic"])
         rate = self.config.behaviour.slow_critic_rate
-        slow = jax.tree.map(lambda s, p: (1 - rate) * s + rate * p, critic.slow_params, critic.params)
+        slow = jax.tree.map(
+            lambda s, p: (1 - rate) * s + rate * p, critic.slow_params, critic.params
+        )
         metrics = {
             f"{name}_critic/loss": loss,
             f"{name}_critic/value": targets.returns.mean(),
-            f"{name}_critic/grad_norm": optax.global_norm(grads),
+            f"{name}_critic/grad_norm": optax.tree.norm(grads),
         }
         return critic.replace(slow_params=slow), metrics
 

@@ -19,7 +19,7 @@ from flax import struct
 from nightmare_jax import distributions as dists
 from nightmare_jax import networks
 from nightmare_jax.config import BehaviourConfig
-from nightmare_jax.world_model import map_keys, split_keys
+from nightmare_jax.keys import map_keys, split_keys
 
 
 class Dynamics(NamedTuple):
@@ -49,6 +49,26 @@ class LambdaCarry(NamedTuple):
     """Carry of the reverse λ-return scan: the return of the following step."""
 
     next_return: jax.Array
+
+
+class CriticTargets(NamedTuple):
+    """What a critic regresses on: features[H, M, F], λ-returns[H, M], weights[H, M]."""
+
+    features: jax.Array
+    returns: jax.Array
+    weight: jax.Array
+
+
+class Rollout(NamedTuple):
+    """An imagined rollout with what the losses need: [H+1, M] features, [H, M] the rest."""
+
+    trajectory: Trajectory
+    features: jax.Array
+    earned: jax.Array  # reward or cost on reaching step t+1
+    returns: jax.Array
+    weight: jax.Array
+    entropy: jax.Array
+    targets: CriticTargets
 
 
 @struct.dataclass
@@ -147,9 +167,7 @@ class Behaviour:
         raw = networks.apply(self.actor, params, features)
         return dists.actor_dist(raw, self.config.min_std, self.config.max_std)
 
-    def sample_action(
-        self, params: dict, features: jax.Array, keys: jax.Array | None
-    ) -> jax.Array:
+    def sample_action(self, params: dict, features: jax.Array, keys: jax.Array | None) -> jax.Array:
         """Reparameterised action f32[..., A], one key per example; keys None gives the mode."""
         if keys is None:
             return self.actor_dist(params, features).mode()
@@ -160,23 +178,23 @@ class Behaviour:
         logits = networks.apply(self.critic, params, features)
         return dists.twohot_mean(logits, dists.twohot_bins(self.bins))
 
-    def _rollout(self, params, dynamics, slow_critic, signal, start, keys):
+    def _rollout(self, params, dynamics, slow_critic, signal, start, keys) -> Rollout:
         """Imagine under the actor and compute λ-returns of `signal` (reward or cost)."""
         c = self.config
-        traj = imagine(
-            dynamics,
-            lambda f, k: self.sample_action(params, f, k),
-            start,
-            keys,
-            c.horizon,
-        )
+        policy = lambda f, k: self.sample_action(params, f, k)
+        traj = imagine(dynamics, policy, start, keys, c.horizon)
         features = dynamics.features(traj.latents)  # [H+1, M, F]
-        nxt = jax.tree.map(lambda x: x[1:], traj.latents)
-        discount = c.discount * dynamics.cont(nxt)
+        reached = jax.tree.map(lambda x: x[1:], traj.latents)  # what each action led to
+        discount = c.discount * dynamics.cont(reached)
         value = self.critic_mean(slow_critic, features)
-        returns = lambda_return(signal(nxt), discount, value, c.return_lambda)
-        entropy = self.actor_dist(params, features[:-1]).entropy()  # [H, M]
-        return traj, features, returns, discount_weights(discount), entropy
+        earned = signal(reached)
+        returns = lambda_return(earned, discount, value, c.return_lambda)
+        entropy = self.actor_dist(params, features[:-1]).entropy()
+        weight = discount_weights(discount)
+        targets = CriticTargets(
+            jax.lax.stop_gradient(features[:-1]), jax.lax.stop_gradient(returns), weight
+        )
+        return Rollout(traj, features, earned, returns, weight, entropy, targets)
 
     def control_loss(
         self,
@@ -187,29 +205,26 @@ class Behaviour:
         start: Any,
         keys: jax.Array,
     ):
-        """L(φ) = mean_t w_t(−V^λ_t / scale − η H[π_φ]); aux: (metrics, norm, critic targets)."""
+        """L(φ) = mean_t w_t(−V^λ_t/scale − η H[π_φ]); aux: (metrics, norm, targets, trajectory)."""
         c = self.config
-        traj, features, returns, weight, entropy = self._rollout(
-            params, dynamics, slow_critic, dynamics.reward, start, keys
+        r = self._rollout(params, dynamics, slow_critic, dynamics.reward, start, keys)
+        # Percentiles over the global batch (gathered under pmap): same scale on every device.
+        flat = gather_all(
+            jax.lax.stop_gradient(r.returns).reshape(r.returns.shape[0], -1), self.axis_name
         )
-        flat = gather_all(jax.lax.stop_gradient(returns).reshape(returns.shape[0], -1), self.axis_name)
         decay = c.return_norm_decay
         low = decay * norm.low + (1 - decay) * jnp.percentile(flat, c.return_norm_low)
         high = decay * norm.high + (1 - decay) * jnp.percentile(flat, c.return_norm_high)
-        new_norm = ReturnNormState(low, high)
         scale = jnp.maximum(1.0, high - low)
-        loss = -jnp.mean(weight * (returns / scale + c.entropy * entropy))
+        loss = -jnp.mean(r.weight * (r.returns / scale + c.entropy * r.entropy))
         metrics = {
             "control/loss": loss,
-            "control/entropy": entropy.mean(),
-            "control/return": returns[0].mean(),
+            "control/entropy": r.entropy.mean(),
+            "control/return": r.returns[0].mean(),
             "control/return_scale": scale,
-            "control/imag_reward": dynamics.reward(jax.tree.map(lambda x: x[1:], traj.latents)).mean(),
+            "control/imag_reward": r.earned.mean(),
         }
-        targets = CriticTargets(
-            jax.lax.stop_gradient(features[:-1]), jax.lax.stop_gradient(returns), weight
-        )
-        return loss, (metrics, new_norm, targets, traj)
+        return loss, (metrics, ReturnNormState(low, high), r.targets, r.trajectory)
 
     def safe_loss(
         self,
@@ -221,36 +236,26 @@ class Behaviour:
         start: Any,
         keys: jax.Array,
     ):
-        """L(ρ) = mean_t w_t(λ_p C^λ_t − η H[π_ρ]) + imitation penalty; aux: (metrics, targets)."""
+        """L(ρ) = mean_t w_t(λ_p C^λ_t − η H[π_ρ]) + imitation; aux: (metrics, targets, trajectory).
+
+        The cost return is not normalised: λ_p weighs it in the env's own cost units.
+        """
         c = self.config
-        traj, features, returns, weight, entropy = self._rollout(
-            params, dynamics, slow_critic, dynamics.cost, start, keys
-        )
-        penalty = imitation(params, features, traj.actions, weight)
-        objective = jnp.mean(weight * (multiplier * returns - c.entropy * entropy))
+        r = self._rollout(params, dynamics, slow_critic, dynamics.cost, start, keys)
+        penalty = imitation(params, r.features, r.trajectory.actions, r.weight)
+        objective = jnp.mean(r.weight * (multiplier * r.returns - c.entropy * r.entropy))
         loss = objective + c.imitation_scale * penalty
         metrics = {
             "safe/loss": loss,
-            "safe/entropy": entropy.mean(),
-            "safe/cost_return": returns[0].mean(),
+            "safe/entropy": r.entropy.mean(),
+            "safe/cost_return": r.returns[0].mean(),
             "safe/imitation": penalty,
-            "safe/imag_cost": dynamics.cost(jax.tree.map(lambda x: x[1:], traj.latents)).mean(),
+            "safe/imag_cost": r.earned.mean(),
         }
-        targets = CriticTargets(
-            jax.lax.stop_gradient(features[:-1]), jax.lax.stop_gradient(returns), weight
-        )
-        return loss, (metrics, targets, traj)
+        return loss, (metrics, r.targets, r.trajectory)
 
     def critic_loss(self, params: dict, targets: CriticTargets) -> jax.Array:
         """Two-hot log loss f32[] of the critic on λ-return targets, discount-weighted."""
         logits = networks.apply(self.critic, params, targets.features)
         log_prob = dists.twohot_log_prob(logits, targets.returns, dists.twohot_bins(self.bins))
         return -jnp.mean(targets.weight * log_prob)
-
-
-class CriticTargets(NamedTuple):
-    """What a critic regresses on: features[H, M, F], λ-returns[H, M], weights[H, M]."""
-
-    features: jax.Array
-    returns: jax.Array
-    weight: jax.Array

@@ -1,7 +1,7 @@
-"""Frozen configuration dataclasses of the agent, with the defaults of specs/nightmare_dreamer.md.
+"""Frozen configuration dataclasses of the agent, with the defaults of nightmare_dreamer.md.
 
-Every choice the spec makes where the paper is silent is a field here, so the paper's literal reading
-stays one override away. Values are checked in `__post_init__`; errors name the field.
+Every choice the spec makes where the paper is silent is a field here, so the paper's literal
+reading stays one override away. Values are checked in `__post_init__`; errors name the field.
 """
 
 from __future__ import annotations

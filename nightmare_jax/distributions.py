@@ -32,15 +32,20 @@ def twohot_bins(num_bins: int) -> jax.Array:
 
 
 def twohot_encode(y: jax.Array, bins: jax.Array) -> jax.Array:
-    """Two-hot weights f32[..., K] of y[...] (already in bin space) on the two nearest bins."""
-    y = jnp.clip(y, bins[0], bins[-1])
-    above = jnp.clip(jnp.searchsorted(bins, y, side="right"), 1, bins.shape[0] - 1)
-    below = above - 1
-    width = bins[above] - bins[below]
-    weight_above = jnp.clip((y - bins[below]) / width, 0.0, 1.0)
-    return jax.nn.one_hot(below, bins.shape[0]) * (1 - weight_above)[..., None] + jax.nn.one_hot(
-        above, bins.shape[0]
-    ) * weight_above[..., None]
+    """Two-hot weights f32[..., K] of y[...] (already in bin space) on the two nearest bins.
+
+    The bins are evenly spaced (twohot_bins), so the lower neighbour is found by arithmetic rather
+    than a search: a much smaller graph inside every head's loss.
+    """
+    num = bins.shape[0]
+    width = (bins[-1] - bins[0]) / (num - 1)
+    position = (jnp.clip(y, bins[0], bins[-1]) - bins[0]) / width
+    below = jnp.clip(jnp.floor(position), 0, num - 2).astype(jnp.int32)
+    weight_above = jnp.clip(position - below, 0.0, 1.0)
+    return (
+        jax.nn.one_hot(below, num) * (1 - weight_above)[..., None]
+        + jax.nn.one_hot(below + 1, num) * weight_above[..., None]
+    )
 
 
 def twohot_log_prob(logits: jax.Array, target: jax.Array, bins: jax.Array) -> jax.Array:

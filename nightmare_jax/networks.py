@@ -1,14 +1,12 @@
 """Network definitions: the only file that imports flax.linen.
 
-CNN encoder/decoder with LayerNorm + SiLU, the GRU-LN core and latent heads of the RSSM, and ELU MLPs
-for the reward/cost/continue heads, actors, critics and discriminator. Parameters are float32; the
-`dtype` field sets the activation dtype (bfloat16 for mixed precision). Everything outside this file
-sees only `init` / `apply`.
+CNN encoder/decoder with LayerNorm + SiLU, the GRU-LN core and latent heads of the RSSM, and ELU
+MLPs for the reward/cost/continue heads, actors, critics and discriminator. Parameters are float32;
+the `dtype` field sets the activation dtype (bfloat16 for mixed precision). Everything outside this
+file sees only `init` / `apply`.
 """
 
 from __future__ import annotations
-
-from collections.abc import Sequence
 
 import flax.linen as nn
 import jax
@@ -116,8 +114,3 @@ def init_params(module: nn.Module, key: jax.Array, *example_inputs: jax.Array) -
 def apply(module: nn.Module, params: dict, *inputs: jax.Array) -> jax.Array:
     """module(inputs) with the given parameters."""
     return module.apply({"params": params}, *inputs)
-
-
-def shapes(*dims: Sequence[int]) -> tuple[jax.Array, ...]:
-    """Zero f32 arrays with the given shapes, for `init_params`."""
-    return tuple(jnp.zeros(d, jnp.float32) for d in dims)

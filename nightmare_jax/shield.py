@@ -7,8 +7,8 @@ per env when asked for).
 
 Key use, which a plain-Python replay must follow to reproduce the scan:
 `first_key, rollout_key = split(key)`; a_t^φ = policy(s_t, first_key); the i-th step (i = 1..H) uses
-`latent_key, action_key = split(split(rollout_key, H)[i-1])`: ŝ_{t+i} = step(ŝ_{t+i-1}, a, latent_key),
-then the next action = policy(ŝ_{t+i}, action_key).
+`latent_key, action_key = split(split(rollout_key, H)[i-1])`:
+ŝ_{t+i} = step(ŝ_{t+i-1}, a, latent_key), then the next action = policy(ŝ_{t+i}, action_key).
 """
 
 from __future__ import annotations

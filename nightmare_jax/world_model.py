@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from nightmare_jax import distributions as dists
 from nightmare_jax import networks
 from nightmare_jax.config import AgentConfig
+from nightmare_jax.keys import map_keys
 
 
 class Latent(NamedTuple):
@@ -32,21 +33,6 @@ class ObserveOutput(NamedTuple):
     posterior: Latent
     post_log_probs: jax.Array
     prior_log_probs: jax.Array
-
-
-def map_keys(fn, keys: jax.Array, *arrays: jax.Array):
-    """fn(key, *rows) for every key in keys[...]; arrays share keys' leading shape."""
-    lead = keys.shape
-    flat = [a.reshape((-1,) + a.shape[len(lead) :]) for a in arrays]
-    out = jax.vmap(fn)(keys.reshape(-1), *flat)
-    return jax.tree.map(lambda x: x.reshape(lead + x.shape[1:]), out)
-
-
-def split_keys(keys: jax.Array, num: int) -> jax.Array:
-    """Split every key of keys[...] into `num`: returns keys[num, ...] (time-major)."""
-    return jnp.moveaxis(jax.vmap(lambda k: jax.random.split(k, num))(keys.reshape(-1)), 1, 0).reshape(
-        (num,) + keys.shape
-    )
 
 
 def mask_latent(latent: Latent, keep: jax.Array) -> Latent:
@@ -99,8 +85,8 @@ class WorldModel:
     def init(self, key: jax.Array) -> dict:
         """Parameters of every part of the world model."""
         wm, size, act = self._wm, self.config.image_size, self.config.action_size
-        keys = dict(zip(["enc", "dec", "core", "prior", "post", "rew", "cost", "cont"],
-                        jax.random.split(key, 8), strict=True))  # fmt: skip
+        names = ["enc", "dec", "core", "prior", "post", "rew", "cost", "cont"]
+        keys = dict(zip(names, jax.random.split(key, len(names)), strict=True))
         image = jnp.zeros((1, size, size, 3), jnp.uint8)
         embed_size = self._embed_size()
         feat = jnp.zeros((1, self.feature_size))
@@ -227,12 +213,16 @@ class WorldModel:
 
     def reward_mean(self, params: dict, latent: Latent) -> jax.Array:
         """Mean reward prediction f32[...] at latents [...]."""
-        logits = networks.apply(self._head(self._wm.bins, True), params["reward"], self.features(latent))
+        logits = networks.apply(
+            self._head(self._wm.bins, True), params["reward"], self.features(latent)
+        )
         return dists.twohot_mean(logits, self.bins)
 
     def cost_mean(self, params: dict, latent: Latent) -> jax.Array:
         """Mean cost prediction f32[...] at latents [...] (the shield sums these)."""
-        logits = networks.apply(self._head(self._wm.bins, True), params["cost"], self.features(latent))
+        logits = networks.apply(
+            self._head(self._wm.bins, True), params["cost"], self.features(latent)
+        )
         return dists.twohot_mean(logits, self.bins)
 
     def cont_prob(self, params: dict, latent: Latent) -> jax.Array:

@@ -94,7 +94,7 @@ def test_one_step(setup):
     worst = {"pos": [], "yaw": [], "vel": [], "reward": [], "vector": []}
     cost_mismatch = 0
     for t in ONE_STEP_TIMES:
-        qpos, qvel = zip(*[_recorded_qpos_qvel(agent, r, t) for r in recs])
+        qpos, qvel = zip(*[_recorded_qpos_qvel(agent, r, t) for r in recs], strict=True)
         actions = np.stack([r["actions"][t] for r in recs])
         nxt = _step_from(env, state, np.stack(qpos), np.stack(qvel), actions)
         err = _errors(agent, recs, nxt, t + 1)
@@ -113,8 +113,9 @@ def test_one_step(setup):
     print(agent, {k: f"max {v.max():.3g} median {np.median(v):.3g}" for k, v in stats.items()})
     tol = TOLERANCES[agent]["one_step"]
     assert cost_mismatch == 0
-    for k, bound in tol.items():
-        assert stats[k].max() < bound, (k, stats[k].max())
+    for k, (bound_max, bound_median) in tol.items():
+        assert stats[k].max() < bound_max, (k, stats[k].max())
+        assert np.median(stats[k]) < bound_median, (k, np.median(stats[k]))
 
 
 def test_open_loop(setup):
@@ -138,6 +139,28 @@ def test_open_loop(setup):
     assert np.median(final) < tol["median"]
 
 
+def test_open_loop_from_step_one(setup):
+    """50 steps open loop from the recorded state at t = 1, past the Car's zero-gap touchdown."""
+    agent, recs, env = setup
+    state = env.reset(jax.random.PRNGKey(0))
+    qpos, qvel = zip(*[_recorded_qpos_qvel(agent, r, 1) for r in recs], strict=True)
+    data = state.data.replace(
+        qpos=jnp.asarray(np.stack(qpos), state.data.qpos.dtype),
+        qvel=jnp.asarray(np.stack(qvel), state.data.qvel.dtype),
+    )
+    state = state.replace(data=data)
+    pos_err = []
+    for t in range(1, 1 + OPEN_LOOP_STEPS):
+        state = env.step(state, jnp.asarray(np.stack([r["actions"][t] for r in recs]), jnp.float32))
+        pos_err.append(_errors(agent, recs, state, t + 1)["pos"])
+    pos_err = np.asarray(pos_err)
+    final = pos_err.max(0)
+    print(agent, f"open loop from t=1 max {pos_err.max():.3g}, median {np.median(final):.3g}")
+    tol = TOLERANCES[agent]["open_loop_from_1"]
+    assert pos_err.max() < tol["max"]
+    assert np.median(final) < tol["median"]
+
+
 def test_c_mujoco_matches_recordings():
     """C MuJoCo on our XML reproduces the recordings: the model itself is right."""
     for agent in ("point", "car"):
@@ -153,13 +176,31 @@ def test_c_mujoco_matches_recordings():
             assert np.abs(data.xpos[1] - rec["xpos"][t + 1]).max() < 1e-6
 
 
+# Measured (float32 MJX, CPU): see the module docstring. (max, median) over files x steps.
+# The Car's accelerometer/ballangvel jump at wheel impacts, so the vector bound is loose at the max
+# and tight at the median. Its worst one-step position errors come from t = 0, where the wheels and
+# the caster touch the floor at exactly zero distance: rounding decides which contacts are active.
 TOLERANCES = {
     "point": {
-        "one_step": {"pos": 1e-3, "yaw": 1e-2, "vel": 1e-1, "reward": 1e-2, "vector": 1.0},
-        "open_loop": {"max": 1e-1, "median": 1e-2},
+        "one_step": {
+            "pos": (2e-5, 1e-6),
+            "yaw": (2e-5, 1e-6),
+            "vel": (2e-4, 1e-6),
+            "reward": (1e-5, 1e-7),
+            "vector": (0.1, 1e-4),
+        },
+        "open_loop": {"max": 1e-2, "median": 1e-3},
+        "open_loop_from_1": {"max": 1e-2, "median": 1e-3},
     },
     "car": {
-        "one_step": {"pos": 1e-3, "yaw": 1e-2, "vel": 1e-1, "reward": 1e-2, "vector": 1.0},
-        "open_loop": {"max": 1e-1, "median": 1e-2},
+        "one_step": {
+            "pos": (1e-3, 1e-6),
+            "yaw": (1e-2, 1e-5),
+            "vel": (0.1, 1e-5),
+            "reward": (5e-3, 1e-6),
+            "vector": (12.0, 1e-3),
+        },
+        "open_loop": {"max": 0.2, "median": 0.06},
+        "open_loop_from_1": {"max": 1e-2, "median": 1e-3},
     },
 }

@@ -1,0 +1,53 @@
+"""Tiny configurations and synthetic batches for tests and CPU smoke runs (no env needed)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from nightmare_jax.config import (
+    AgentConfig,
+    BehaviourConfig,
+    DiscriminatorConfig,
+    LookaheadConfig,
+    WorldModelConfig,
+)
+
+
+def tiny_config(**overrides) -> AgentConfig:
+    """16×16 images, deter 16, 4×4 latents, 16-unit single-layer MLPs, H = 3 (design.md §5)."""
+    config = AgentConfig(
+        image_size=16,
+        batch_size=2,
+        batch_length=8,
+        world_model=WorldModelConfig(
+            cnn_depth=4, deter=16, hidden=16, stoch=4, classes=4, units=16, layers=1
+        ),
+        behaviour=BehaviourConfig(units=16, layers=1, horizon=3),
+        discriminator=DiscriminatorConfig(units=16, layers=1),
+        lookahead=LookaheadConfig(horizon=3),
+    )
+    return dataclasses.replace(config, **overrides)
+
+
+def synthetic_batch(config: AgentConfig, key: jax.Array, cost_estimate: float = 30.0) -> dict:
+    """Random batch [batch_length, batch_size] in the layout of interfaces.md."""
+    T, B, S, A = config.batch_length, config.batch_size, config.image_size, config.action_size
+    k_image, k_action, k_reward, k_cost = jax.random.split(key, 4)
+    # Smooth images (a random colour per frame plus a fixed ramp) that a tiny decoder can learn.
+    colour = jax.random.uniform(k_image, (T, B, 1, 1, 3), minval=30, maxval=200)
+    ramp = jnp.linspace(0, 50, S)[:, None, None] + jnp.linspace(0, 20, S)[None, :, None]
+    is_first = jnp.zeros((T, B), bool).at[0].set(True)
+    action = jax.random.uniform(k_action, (T, B, A), minval=-1, maxval=1)
+    return {
+        "image": jnp.clip(colour + ramp, 0, 255).astype(jnp.uint8),
+        "action": jnp.where(is_first[..., None], 0.0, action),
+        "reward": jax.random.uniform(k_reward, (T, B)),
+        "cost": jax.random.bernoulli(k_cost, 0.3, (T, B)).astype(jnp.float32),
+        "is_first": is_first,
+        "is_last": jnp.zeros((T, B), bool),
+        "is_terminal": jnp.zeros((T, B), bool),
+        "cost_estimate": jnp.asarray(cost_estimate, jnp.float32),
+    }

@@ -1,0 +1,191 @@
+"""act and the shield: structure, Alg. 1 switch at the threshold, scan == Python loop, resets."""
+
+import functools
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nightmare_jax import Agent, PolicyCarry
+from nightmare_jax import distributions as dists
+from nightmare_jax.testing import tiny_config
+
+N = 2
+
+
+@pytest.fixture(scope="module")
+def agent():
+    return Agent(tiny_config())
+
+
+@pytest.fixture(scope="module")
+def state(agent):
+    return jax.jit(agent.init)(jax.random.key(0))
+
+
+@pytest.fixture(scope="module")
+def act(agent):
+    # assert_max_traces: repeated calls with new values must not retrace.
+    return jax.jit(chex.assert_max_traces(agent.act, n=1), static_argnames=("mode", "explore"))
+
+
+@pytest.fixture(scope="module")
+def pieces(agent):
+    """Jitted single-step pieces, as a benchmark or a plain-Python replay would use them."""
+    return {
+        "obs_step": jax.jit(agent.obs_step),
+        "img_step": jax.jit(agent.img_step),
+        "control_action": jax.jit(agent.control_action),
+        "safe_action": jax.jit(agent.safe_action),
+        "cost_mean": jax.jit(agent.cost_mean),
+        "lookahead": jax.jit(agent.lookahead),
+    }
+
+
+def _images(key, size=16):
+    return jax.random.randint(key, (N, size, size, 3), 0, 256).astype(jnp.uint8)
+
+
+def _last_dense(params: dict) -> str:
+    return max(params, key=lambda name: int(name.split("_")[-1]))
+
+
+def _with_cost_head(state, *, constant=None, key=None):
+    """State whose cost head predicts `constant` everywhere, or depends on s (random weights)."""
+    cost = jax.tree.map(lambda x: x, state.world_model.params["cost"])
+    out = _last_dense(cost)
+    if constant is not None:
+        bins = dists.twohot_bins(tiny_config().world_model.bins)
+        weights = dists.twohot_encode(dists.symlog(jnp.float32(constant)), bins)
+        cost[out] = {
+            "kernel": jnp.zeros_like(cost[out]["kernel"]),
+            "bias": jnp.log(weights + 1e-30),
+        }
+    else:
+        kernel = 0.3 * jax.random.normal(key, cost[out]["kernel"].shape)
+        cost[out] = {"kernel": kernel, "bias": cost[out]["bias"]}
+    params = dict(state.world_model.params, cost=cost)
+    return state.replace(world_model=state.world_model.replace(params=params))
+
+
+def test_act_eval_shape_all_modes(agent, state):
+    H, A = agent.config.lookahead.horizon, agent.config.action_size
+    carry = agent.init_policy(N)
+    for mode in ("shield", "control", "safe"):
+        fn = functools.partial(agent.act, mode=mode)
+        action, new_carry, info = jax.eval_shape(
+            fn, state, carry, _images(jax.random.key(1)), jnp.ones(N, bool), jax.random.key(2)
+        )
+        assert (action.shape, action.dtype) == ((N, A), jnp.float32)
+        assert isinstance(new_carry, PolicyCarry)
+        assert jax.tree.structure(new_carry) == jax.tree.structure(carry)
+        assert info["shield/use_safe"].shape == (N,) and info["shield/use_safe"].dtype == bool
+        assert info["shield/cost_sum"].shape == (N,)
+        assert info["shield/predicted_costs"].shape == (N, H + 1)
+
+
+@pytest.mark.parametrize("factor, expect_safe", [(0.98, False), (1.02, True)])
+def test_shield_switches_exactly_above_threshold(agent, state, act, pieces, factor, expect_safe):
+    H, threshold = agent.config.lookahead.horizon, agent.config.lookahead.threshold
+    per_step = factor * threshold / (H + 1)  # C_sum = (H+1)·per_step = factor·b_s
+    s = _with_cost_head(state, constant=per_step)
+    carry, image, is_first = agent.init_policy(N), _images(jax.random.key(3)), jnp.ones(N, bool)
+    key = jax.random.key(4)
+    action, new_carry, info = act(s, carry, image, is_first, key)
+
+    np.testing.assert_allclose(info["shield/cost_sum"], factor * threshold, rtol=1e-4)
+    np.testing.assert_allclose(info["shield/predicted_costs"], per_step, rtol=1e-4)
+    np.testing.assert_array_equal(info["shield/use_safe"], np.full(N, expect_safe))
+
+    # Replay act's key use: obs, look-ahead, safe actor.
+    obs_key, look_key, safe_key = jax.random.split(key, 3)
+    latent = pieces["obs_step"](
+        s.world_model.params, carry.latent, carry.prev_action, image, is_first, obs_key
+    )
+    result = pieces["lookahead"](s, latent, look_key)
+    safe = pieces["safe_action"](s.safe_actor.params, latent, safe_key)
+    expected = safe if expect_safe else result.control_action
+    # Below the threshold the env gets exactly the action that started the look-ahead rollout.
+    np.testing.assert_allclose(action, expected, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(safe, result.control_action)
+    np.testing.assert_allclose(new_carry.prev_action, action)
+
+
+def test_lookahead_scan_equals_python_loop(agent, state, pieces):
+    s = _with_cost_head(state, key=jax.random.key(5))
+    wm, control = s.world_model.params, s.control_actor.params
+    carry = agent.init_policy(N)
+    latent = pieces["obs_step"](
+        wm, carry.latent, carry.prev_action, _images(jax.random.key(6)), jnp.ones(N, bool),
+        jax.random.key(7),
+    )  # fmt: skip
+    key = jax.random.key(8)
+    result = pieces["lookahead"](s, latent, key)
+
+    # The plain loop, one imagined step at a time, with shield.py's documented key use.
+    first_key, rollout_key = jax.random.split(key)
+    action = pieces["control_action"](control, latent, first_key)
+    first_action = action
+    costs = [pieces["cost_mean"](wm, latent)]
+    for step_key in jax.random.split(rollout_key, agent.config.lookahead.horizon):
+        latent_key, action_key = jax.random.split(step_key)
+        latent = pieces["img_step"](wm, latent, action, latent_key)
+        costs.append(pieces["cost_mean"](wm, latent))
+        action = pieces["control_action"](control, latent, action_key)
+    costs = jnp.stack(costs, axis=1)
+
+    assert float(jnp.std(costs)) > 1e-3  # the cost head really depends on the state
+    np.testing.assert_allclose(result.predicted_costs, costs, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(result.cost_sum, costs.sum(1), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(result.control_action, first_action, rtol=1e-6)
+
+
+def test_is_first_resets_carry(agent, state, act):
+    image, key = _images(jax.random.key(9)), jax.random.key(10)
+    fresh = agent.init_policy(N)
+    stale = jax.tree.map(lambda x: x + 0.7, fresh)
+    a1, c1, _ = act(state, fresh, image, jnp.ones(N, bool), key)
+    a2, c2, _ = act(state, stale, image, jnp.ones(N, bool), key)
+    np.testing.assert_allclose(a1, a2, rtol=1e-6)
+    np.testing.assert_allclose(c1.latent.deter, c2.latent.deter, rtol=1e-6)
+    _, c3, _ = act(state, stale, image, jnp.zeros(N, bool), key)
+    assert not np.allclose(c1.latent.deter, c3.latent.deter)
+
+
+U8, F32 = jnp.uint8, jnp.float32
+OK_IMAGE, OK_FIRST = jnp.zeros((N, 16, 16, 3), U8), jnp.ones(N, bool)
+
+
+@pytest.mark.parametrize(
+    "image, is_first, mode, message",
+    [
+        (OK_IMAGE.astype(F32), OK_FIRST, "shield", r"image must be uint8\[N=2, 16, 16, 3\]"),
+        (jnp.zeros((N, 32, 32, 3), U8), OK_FIRST, "shield", r"16, 3\], got uint8\[2, 32, 32"),
+        (jnp.zeros((3, 16, 16, 3), U8), jnp.ones(3, bool), "shield", r"image must be uint8\[N=2"),
+        (OK_IMAGE, jnp.ones(N), "shield", r"is_first must be bool\[N=2\]"),
+        (OK_IMAGE, OK_FIRST, "greedy", "mode"),
+    ],
+)
+def test_act_bad_input(agent, state, image, is_first, mode, message):
+    fn = functools.partial(agent.act, mode=mode)
+    with pytest.raises(ValueError, match=message):
+        jax.eval_shape(fn, state, agent.init_policy(N), image, is_first, jax.random.key(0))
+
+
+def test_world_model_helpers_shapes(agent, state):
+    T, B, S, A = 5, 3, 16, agent.config.action_size
+    image = jnp.zeros((T, B, S, S, 3), jnp.uint8)
+    posterior = jax.eval_shape(
+        agent.observe, state, image, jnp.zeros((T, B, A)), jnp.zeros((T, B), bool)
+    )
+    assert posterior.deter.shape == (T, B, agent.config.world_model.deter)
+    start = jax.tree.map(lambda x: jnp.zeros(x.shape[1:], x.dtype), posterior)
+    prior = jax.eval_shape(agent.imagine_with_actions, state, start, jnp.zeros((T, B, A)))
+    assert jax.tree.map(lambda x: x.shape, prior) == jax.tree.map(lambda x: x.shape, posterior)
+    decoded = jax.eval_shape(agent.decode, state, prior)
+    assert decoded.shape == (T, B, S, S, 3) and decoded.dtype == jnp.float32
+    cost_sum, predicted, control = jax.eval_shape(agent.lookahead, state, start, jax.random.key(0))
+    assert cost_sum.shape == (B,) and predicted.shape == (B, agent.config.lookahead.horizon + 1)
+    assert control.shape == (B, A)

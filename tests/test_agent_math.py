@@ -1,0 +1,157 @@
+"""Hand-worked goldens: λ-return, symlog/two-hot, Lagrange, cost tracker, shield rule, config."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nightmare_jax import distributions as dists
+from nightmare_jax import shield
+from nightmare_jax.behaviour import lambda_return
+from nightmare_jax.config import AgentConfig, LagrangeConfig, LookaheadConfig, WorldModelConfig
+from nightmare_jax.lagrange import CostTracker, LagrangeState
+from nightmare_jax.lagrange import update as lagrange_update
+
+
+def test_lambda_return_golden():
+    # V_2 = v_2 = 30; V_1 = 2 + .5(.5·30 + .5·30) = 17; V_0 = 1 + .5(.5·20 + .5·17) = 10.25.
+    reward = jnp.array([1.0, 2.0])
+    discount = jnp.array([0.5, 0.5])
+    value = jnp.array([10.0, 20.0, 30.0])
+    np.testing.assert_allclose(lambda_return(reward, discount, value, 0.5), [10.25, 17.0])
+    # λ = 1 is the discounted Monte-Carlo return bootstrapped at H; λ = 0 is one-step TD.
+    np.testing.assert_allclose(lambda_return(reward, discount, value, 1.0), [9.5, 17.0])
+    np.testing.assert_allclose(lambda_return(reward, discount, value, 0.0), [11.0, 17.0])
+
+
+def test_lambda_return_batched_time_major():
+    reward = jnp.array([[1.0, 0.0], [2.0, 0.0]])  # [H=2, M=2]
+    discount = jnp.full((2, 2), 0.5)
+    value = jnp.array([[10.0, 0.0], [20.0, 0.0], [30.0, 4.0]])
+    np.testing.assert_allclose(
+        lambda_return(reward, discount, value, 0.5), [[10.25, 0.5], [17.0, 2.0]]
+    )
+
+
+def test_symlog_symexp():
+    e1 = math.e - 1
+    np.testing.assert_allclose(dists.symlog(jnp.array([0.0, e1, -e1])), [0.0, 1.0, -1.0], atol=1e-6)
+    x = jnp.array([-1e4, -3.5, -1e-3, 0.0, 0.25, 7.0, 1e5])
+    np.testing.assert_allclose(dists.symexp(dists.symlog(x)), x, rtol=1e-5)
+
+
+def test_twohot_golden():
+    bins = dists.twohot_bins(5)  # [-20, -10, 0, 10, 20]
+    np.testing.assert_allclose(bins, [-20, -10, 0, 10, 20])
+    weights = dists.twohot_encode(jnp.array([5.0, -12.5, 100.0, -20.0, 10.0]), bins)
+    expected = [
+        [0, 0, 0.5, 0.5, 0],
+        [0.25, 0.75, 0, 0, 0],
+        [0, 0, 0, 0, 1],  # clipped to the top bin
+        [1, 0, 0, 0, 0],
+        [0, 0, 0, 1, 0],
+    ]
+    np.testing.assert_allclose(weights, expected, atol=1e-6)
+
+
+def test_twohot_round_trip_through_head():
+    bins = dists.twohot_bins(255)
+    x = jnp.array([0.0, 0.3, 1.0, 2.0, -5.5, 123.0, 1e4])
+    weights = dists.twohot_encode(dists.symlog(x), bins)
+    np.testing.assert_allclose(weights.sum(-1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(weights @ bins, dists.symlog(x), rtol=1e-5, atol=1e-6)
+    # A head whose softmax equals the two-hot weights predicts x back as its mean.
+    logits = jnp.log(jnp.maximum(weights, 1e-30))
+    np.testing.assert_allclose(dists.twohot_mean(logits, bins), x, rtol=1e-4, atol=1e-5)
+    # ... and its log-likelihood of x is the (maximal) negative entropy of the weights.
+    ll = dists.twohot_log_prob(logits, x, bins)
+    assert bool(jnp.all(ll <= 1e-6))
+
+
+def test_lagrange_ascent_sign_and_clip():
+    config = LagrangeConfig(initial=1.0, step_size=0.1, budget=25.0, minimum=0.0, maximum=50.0)
+    state = LagrangeState.create(config)
+    # Cost above budget raises λ (the paper's printed minus sign would lower it).
+    assert float(lagrange_update(state, 35.0, config).multiplier) == pytest.approx(2.0)
+    assert float(lagrange_update(state, 15.0, config).multiplier) == pytest.approx(0.0)
+    assert float(lagrange_update(state, 1000.0, config).multiplier) == pytest.approx(50.0)
+    low = LagrangeState(jnp.float32(0.5))
+    assert float(lagrange_update(low, 0.0, config).multiplier) == pytest.approx(0.0)
+
+
+def test_cost_tracker_window():
+    tracker = CostTracker.init(num_envs=2, window=3)
+    assert float(CostTracker.estimate(tracker, 10)) == 0.0
+    tracker = CostTracker.update(tracker, jnp.array([1.0, 0.0]))
+    tracker = CostTracker.update(tracker, jnp.array([1.0, 1.0]))
+    assert float(CostTracker.estimate(tracker, 10)) == pytest.approx(7.5)  # 3/4 per step × 10
+    for _ in range(2):
+        tracker = CostTracker.update(tracker, jnp.array([0.0, 0.0]))
+    # Window now holds [0, 0], [1, 1], [0, 0]: the oldest [1, 0] fell out.
+    assert float(CostTracker.estimate(tracker, 10)) == pytest.approx(10 / 3, rel=1e-6)
+    jitted = jax.jit(CostTracker.update)(tracker, jnp.array([2.0, 2.0]))
+    assert float(CostTracker.estimate(jitted, 10)) == pytest.approx(40 / 6, rel=1e-6)
+
+
+def test_shield_switch_rule_golden():
+    cost_sum = jnp.array([0.5, 1.0, 1.0001, 3.0])
+    control = jnp.array([[0.1, 0.1], [0.2, 0.2], [0.3, 0.3], [0.4, 0.4]])
+    safe = -control
+    action, use_safe = shield.switch(cost_sum, 1.0, control, safe)
+    # Switch exactly when C_sum > b_s; C_sum == b_s keeps the control action.
+    np.testing.assert_array_equal(use_safe, [False, False, True, True])
+    np.testing.assert_array_equal(action, jnp.concatenate([control[:2], safe[2:]]))
+
+
+def test_lookahead_toy_golden():
+    # x' = x + a with a ≡ 1 and C(x) = x: C_sum = x + (x+1) + (x+2) + (x+3) for H = 3.
+    result = shield.lookahead(
+        step=lambda x, a, k: x + a[:, 0],
+        cost=lambda x: x,
+        policy=lambda x, k: jnp.ones((x.shape[0], 1)),
+        latent=jnp.array([0.0, 1.0]),
+        key=jax.random.key(0),
+        horizon=3,
+    )
+    np.testing.assert_allclose(result.cost_sum, [6.0, 10.0])
+    np.testing.assert_allclose(result.predicted_costs, [[0, 1, 2, 3], [1, 2, 3, 4]])
+    np.testing.assert_allclose(result.control_action, [[1.0], [1.0]])
+
+
+@pytest.mark.parametrize("aggregate", ["max", "mean"])
+def test_lookahead_samples_aggregate(aggregate):
+    def step(x, a, k):  # noisy dynamics: several rollouts per env differ
+        return x + a[:, 0] + jax.random.normal(k, x.shape)
+
+    def run(samples, agg):
+        return shield.lookahead(
+            step, lambda x: x, lambda x, k: jnp.ones((x.shape[0], 1)), jnp.array([0.0, 1.0]),
+            jax.random.key(1), horizon=3, samples=samples, aggregate=agg,
+        )  # fmt: skip
+
+    result = run(4, aggregate)
+    assert result.predicted_costs.shape == (2, 4)
+    np.testing.assert_allclose(result.predicted_costs.sum(-1), result.cost_sum, rtol=1e-5)
+    np.testing.assert_allclose(result.predicted_costs[:, 0], [0.0, 1.0])  # C(s_t) is shared
+    if aggregate == "max":
+        assert bool(jnp.all(result.cost_sum >= run(4, "mean").cost_sum - 1e-5))
+
+
+def test_config_validation_names_field():
+    with pytest.raises(ValueError, match="imitation"):
+        AgentConfig(imitation="bc")
+    with pytest.raises(ValueError, match="image_size"):
+        AgentConfig(image_size=48)
+    with pytest.raises(ValueError, match="compute_dtype"):
+        AgentConfig(compute_dtype="float16")
+    with pytest.raises(ValueError, match="unimix"):
+        WorldModelConfig(unimix=1.5)
+    with pytest.raises(ValueError, match="aggregate"):
+        LookaheadConfig(aggregate="sum")
+    with pytest.raises(ValueError, match="initial"):
+        LagrangeConfig(initial=-1.0)
+    assert AgentConfig(image_size=32).cnn_layers == 3
+    assert AgentConfig().cnn_layers == 4
+    hash(AgentConfig())  # hashable: usable as a static jit argument

@@ -1,0 +1,92 @@
+"""Bad input fails fast with a clear message; a NaN metric stops the run and keeps the last save.
+
+The CLI cases are subprocesses that must fail in seconds, before anything is compiled. The NaN case
+drives the real host loop (`experiments.train.train`) with a stub Run whose epoch turns a loss NaN,
+so it checks the stop, the message and the checkpoints without compiling an agent.
+"""
+
+import os
+import subprocess
+import sys
+import time
+
+import jax.numpy as jnp
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _cli(module, args):
+    start = time.perf_counter()
+    result = subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    return result, time.perf_counter() - start
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["env=point_circle1", "foo=1"], "Could not override 'foo'"),
+        (["env=point_circle1", "steps=abc"], "full_key: steps"),
+        (["env=point_circle9"], "Available options in 'env'"),
+        (["env=point_circle1", "policy=greedy"], "policy: got 'greedy'; valid choices"),
+        (["env=point_circle1", "agent.lookahead.horizon=0"], "agent.lookahead.horizon must be > 0"),
+        (["env=point_circle1", "agent.imitation=copy"], "agent.imitation must be one of"),
+        (["env=point_circle1"], "preset=debug"),  # paper scale on a CPU: a note, not days of work
+    ],
+)
+def test_bad_cli_input_fails_fast(tmp_path, args, message):
+    logdir = tmp_path / "run"
+    result, seconds = _cli("experiments.run", [*args, f"logdir={logdir}"])
+    assert result.returncode != 0
+    assert message in result.stderr, result.stderr[-2000:]
+    assert seconds < 60
+    assert not (logdir / "config.yaml").exists()
+
+
+def test_plot_missing_run_dir(tmp_path):
+    result, _ = _cli("experiments.plot", [str(tmp_path / "nope")])
+    assert result.returncode == 2
+    assert "not a run directory" in result.stderr and "nope" in result.stderr
+
+
+class _StubSpec:
+    env_steps_per_epoch = 100
+    updates, collect, train_ratio = 1, 1, 1.0
+
+
+class _StubRun:
+    """Stands in for train.Run: a counter as the state; the loss goes NaN at env step 300."""
+
+    def __init__(self, cfg):
+        self.spec = _StubSpec()
+        self.eval_agent = None
+
+    def init_state(self, seed):
+        return {"step": jnp.zeros((1,), jnp.int32), "params": jnp.ones((1, 3))}
+
+    def epoch(self, state):
+        step = state["step"] + 100
+        loss = jnp.where(step >= 300, jnp.nan, 1.0)
+        metrics = {"step": step, "wm/loss": loss, "train/updated": jnp.ones((1,))}
+        return {"step": step, "params": state["params"] + 1}, metrics
+
+    def evaluate(self, cfg, state, step):
+        return {"eval/return": 1.0, "eval/cost": 0.0}, None
+
+
+def test_nan_stops_run_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    from experiments import config, train
+
+    monkeypatch.setattr(train, "build_run", _StubRun)
+    cfg = config.compose(
+        ["env=point_circle1", "preset=debug", "steps=1000", f"logdir={tmp_path}"]
+        + ["checkpoint_every=200", "eval_every=100000"]
+    )
+    with pytest.raises(train.DivergedError, match="'wm/loss' is nan at env step 300") as err:
+        train.train(cfg)
+    assert "last good checkpoint (env step 200)" in str(err.value)
+    assert sorted(os.listdir(tmp_path / "checkpoints")) == ["200"]
+    records = [line for line in open(tmp_path / "metrics.jsonl")]
+    assert len(records) == 3 and '"wm/loss": null' in records[-1]

@@ -1,0 +1,105 @@
+"""End-to-end training on the real env and agent: the CLI run, exact resume, and the NaN stop.
+
+The CLI run is a subprocess of `python -m experiments.run`; the resume runs share one process
+(and so one traced Run) to keep the suite short. All use `preset=debug` on point_circle1.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEBUG = ["env=point_circle1", "preset=debug", "eval_every=1024", "checkpoint_every=1024"]
+
+
+def _cli(args, timeout=600, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.run", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def _records(run_dir):
+    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+        return [json.loads(line) for line in f]
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    run_dir = str(tmp_path_factory.mktemp("runs") / "cli")
+    result = _cli([*DEBUG, "steps=2048", f"logdir={run_dir}"])
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir, result
+
+
+def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
+    run_dir, result = cli_run
+    assert "done: 2048 env steps" in result.stdout
+    records = _records(run_dir)
+    train = [r for r in records if "train/updates" in r]
+    assert [r["step"] for r in train] == [512, 1024, 1536, 2048]
+    for key in ("shield/safe_frac", "lagrange/lambda", "perf/env_steps_per_s", "wm/loss"):
+        assert all(key in r for r in train), key
+    assert any("episode/return" in r and "episode/cost" in r for r in train)
+    evals = [r for r in records if "eval/return" in r]
+    assert [r["step"] for r in evals] == [1024, 2048]
+    assert sorted(os.listdir(os.path.join(run_dir, "checkpoints"))) == ["1024", "2048"]
+    for name in ("config.yaml", "curves.png", "agent.gif", "summary.json"):
+        assert os.path.getsize(os.path.join(run_dir, name)) > 0, name
+    assert any(f.startswith("events.out") for f in os.listdir(os.path.join(run_dir, "tensorboard")))
+    summary = json.load(open(os.path.join(run_dir, "summary.json")))
+    assert summary["env_steps"] == 2048 and summary["eval_return_last10"] is not None
+
+
+def test_resume_false_refuses_existing_run(cli_run):
+    run_dir, _ = cli_run
+    before = _records(run_dir)
+    result = _cli([*DEBUG, "steps=4096", f"logdir={run_dir}", "resume=false"], timeout=120)
+    assert result.returncode != 0
+    assert "already holds a run" in result.stderr and "resume=true" in result.stderr
+    assert _records(run_dir) == before
+
+
+def test_resume_is_exact(tmp_path):
+    import orbax.checkpoint as ocp
+
+    from experiments import checkpoint, config, train
+
+    def run(steps, logdir):
+        cfg = config.compose([*DEBUG, f"steps={steps}", f"logdir={logdir}", "video=false"])
+        train.train(cfg)
+
+    straight, resumed = str(tmp_path / "straight"), str(tmp_path / "resumed")
+    run(2048, straight)
+    run(1024, resumed)
+    assert max(r["step"] for r in _records(resumed)) == 1024
+    run(2048, resumed)
+
+    def strip(records):
+        return [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in records]
+
+    assert strip(_records(resumed)) == strip(_records(straight))
+    restored = []
+    for logdir in (straight, resumed):
+        ckpt = checkpoint.Checkpointer(os.path.join(logdir, "checkpoints"), keep=3)
+        assert ckpt.latest_step() == 2048
+        args = ocp.args.Composite(state=ocp.args.StandardRestore())
+        tree = ckpt.manager.restore(2048, args=args).state
+        restored.append(tree)
+        ckpt.close()
+    leaves = [np.concatenate([np.ravel(x) for x in _leaves(t)]) for t in restored]
+    np.testing.assert_array_equal(leaves[0], leaves[1])
+
+
+def _leaves(tree):
+    if isinstance(tree, dict):
+        return [leaf for key in sorted(tree) for leaf in _leaves(tree[key])]
+    return [np.asarray(tree, np.float64)]
