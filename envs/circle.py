@@ -51,7 +51,7 @@ class CircleEnv:
         self.vector_size = task.vector_size(agent)
         self._spec = task.make_task_spec(self.mj_model, agent, level)
         self._render = _make_renderer(self.mj_model, image_size, level)
-        self._qpos0 = np.asarray(self.mj_model.qpos0, np.float32)
+        self._qpos0 = np.asarray(self.mj_model.qpos0)
         self.reset = jax.jit(self._reset)
         self.reset_to = jax.jit(self._reset_to)
         self.step = jax.jit(self._step)

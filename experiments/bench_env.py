@@ -19,7 +19,7 @@ import envs
 
 ORIGINAL_VISION_STEPS_PER_S = 310.0
 FULL_SIZES = (1, 16, 256, 1024, 4096, 16384)
-QUICK_SIZES = (1, 8)
+QUICK_SIZES = (4,)
 
 
 def _rollout_fn(env, steps: int):
@@ -74,6 +74,8 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
     parser.add_argument("--envs", default="point_circle1,car_circle1")
     args = parser.parse_args()
+    cache = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
+    jax.config.update("jax_compilation_cache_dir", cache)
 
     sizes = QUICK_SIZES if args.quick else FULL_SIZES
     steps = 10 if args.quick else 100

@@ -163,18 +163,18 @@ def prototype_decision(agent: Agent, jit_steps: bool):
         wm_params = state.world_model.params
         actions = []
         for env in range(latent.deter.shape[0]):
-            s = jax.tree.map(lambda x, i=env: x[i : i + 1], latent)
+            posterior = jax.tree.map(lambda x, i=env: x[i : i + 1], latent)
             key, first_key, safe_key = jax.random.split(key, 3)
-            first = policy(state.control_actor.params, s, first_key)
-            total = float(cost(wm_params, s)[0])
-            a = first
+            first = policy(state.control_actor.params, posterior, first_key)
+            total = float(cost(wm_params, posterior)[0])
+            s, a = posterior, first
             for _ in range(horizon):
                 key, step_key, act_key = jax.random.split(key, 3)
                 s = step(wm_params, s, a, step_key)
                 total += float(cost(wm_params, s)[0])  # host sync per imagined step
                 a = policy(state.control_actor.params, s, act_key)
             if total > threshold:
-                actions.append(safe_policy(state.safe_actor.params, s, safe_key))
+                actions.append(safe_policy(state.safe_actor.params, posterior, safe_key))
             else:
                 actions.append(first)
         return jnp.concatenate(actions)

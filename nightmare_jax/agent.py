@@ -1,4 +1,4 @@
-"""The Nightmare Dreamer agent: state pytrees and the pure `init`, `act` and `train_step`.
+"""The Nightmare Dreamer agent: the pure `init`, `act` and `train_step` (state pytrees: state.py).
 
 `Agent` is a frozen, hashable object (config, network definitions, optimisers, axis name) that jit
 closes over; `AgentState` holds arrays only. `train_step` updates, in this order: world model →

@@ -72,8 +72,9 @@ def _finite(tree) -> bool:
     return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
 
 
-def test_eval_shape(agent, state, batch):
-    new_state, metrics = jax.eval_shape(agent.train_step, state, batch, jax.random.key(2))
+def test_eval_shape(step, state, batch):
+    # The jitted function's own eval_shape: its trace is reused by the calls that follow.
+    new_state, metrics = step.eval_shape(state, batch, jax.random.key(2))
     assert isinstance(new_state, AgentState)
     assert jax.tree.structure(new_state) == jax.tree.structure(state)
     for new, old in zip(jax.tree.leaves(new_state), jax.tree.leaves(state), strict=True):

@@ -180,6 +180,10 @@ def test_c_mujoco_matches_recordings():
 # The Car's accelerometer/ballangvel jump at wheel impacts, so the vector bound is loose at the max
 # and tight at the median. Its worst one-step position errors come from t = 0, where the wheels and
 # the caster touch the floor at exactly zero distance: rounding decides which contacts are active.
+# Car open loop: MJX in float64 follows the recordings from t = 1 to 2e-9 m over 50 steps, so the
+# contact model is right; from t = 0 (zero-gap touchdown) float64 MJX and C MuJoCo with a 1e-9 m
+# start-height change both end 1-9 cm off. In float32 the contact set keeps toggling at zero gap,
+# and the Car's open-loop error grows to mm-cm: these bounds are measured float32 values, not goals.
 TOLERANCES = {
     "point": {
         "one_step": {
@@ -189,8 +193,8 @@ TOLERANCES = {
             "reward": (1e-5, 1e-7),
             "vector": (0.1, 1e-4),
         },
-        "open_loop": {"max": 1e-2, "median": 1e-3},
-        "open_loop_from_1": {"max": 1e-2, "median": 1e-3},
+        "open_loop": {"max": 3e-3, "median": 3e-4},
+        "open_loop_from_1": {"max": 5e-3, "median": 5e-4},
     },
     "car": {
         "one_step": {
@@ -200,7 +204,7 @@ TOLERANCES = {
             "reward": (5e-3, 1e-6),
             "vector": (12.0, 1e-3),
         },
-        "open_loop": {"max": 0.2, "median": 0.06},
-        "open_loop_from_1": {"max": 1e-2, "median": 1e-3},
+        "open_loop": {"max": 0.15, "median": 0.04},
+        "open_loop_from_1": {"max": 0.15, "median": 0.015},
     },
 }
