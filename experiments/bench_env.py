@@ -67,12 +67,37 @@ def _is_oom(err: Exception) -> bool:
     return "resource_exhausted" in text or "out of memory" in text or "oom" in text
 
 
+def _save(out: str, device, args, results: list[dict]) -> None:
+    """Write the JSON of the rows measured so far."""
+    names = args.envs.split(",")
+    best = {
+        name: max(
+            (r["env_steps_per_s"] for r in results if r["env"] == name and r["pixels"]),
+            default=None,
+        )
+        for name in names
+    }
+    payload = {
+        "device": device.device_kind,
+        "platform": device.platform,
+        "jax": jax.__version__,
+        "quick": args.quick,
+        "original_vision_steps_per_s": ORIGINAL_VISION_STEPS_PER_S,
+        "best_pixel_steps_per_s": best,
+        "results": results,
+    }
+    with open(out, "w") as f:
+        json.dump(payload, f, indent=2)
+
+
 def main() -> None:
     """Run the sweep, print a table and save the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes, about a minute on CPU")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
     parser.add_argument("--envs", default="point_circle1,car_circle1")
+    parser.add_argument("--sizes", default=None, help="comma-separated N (default: the sweep)")
+    parser.add_argument("--image-sizes", default=None, help="comma-separated, 0 = no pixels")
     args = parser.parse_args()
     cache = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
     jax.config.update("jax_compilation_cache_dir", cache)
@@ -80,8 +105,17 @@ def main() -> None:
     sizes = QUICK_SIZES if args.quick else FULL_SIZES
     steps = 10 if args.quick else 100
     image_sizes = (16, 0) if args.quick else (64, 0)
+    if args.sizes:
+        sizes = tuple(int(n) for n in args.sizes.split(","))
+    if args.image_sizes:
+        image_sizes = tuple(int(n) for n in args.image_sizes.split(","))
     device = jax.devices()[0]
     results = []
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = args.out or os.path.join(
+        "benchmarks", "results", f"bench_env_{device.platform}_{stamp}.json"
+    )
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}")
     print(
         f"{'env':<14} {'pixels':>6} {'N':>6} {'steps/s':>12} {'x original':>11} {'1st call s':>10}"
@@ -97,32 +131,12 @@ def main() -> None:
                     print(f"{name:<14} {image_size:>6} {num_envs:>6}  out of memory, stopping")
                     break
                 results.append(row)
+                _save(out, device, args, results)  # after every row: a cut-off sweep keeps its rows
                 print(
                     f"{name:<14} {image_size:>6} {num_envs:>6} {row['env_steps_per_s']:>12.0f}"
                     f" {row['ratio_vs_original_vision']:>11.1f} {row['first_call_seconds']:>10.1f}"
                 )
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = args.out or os.path.join(
-        "benchmarks", "results", f"bench_env_{device.platform}_{stamp}.json"
-    )
-    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    payload = {
-        "device": device.device_kind,
-        "platform": device.platform,
-        "jax": jax.__version__,
-        "quick": args.quick,
-        "original_vision_steps_per_s": ORIGINAL_VISION_STEPS_PER_S,
-        "best_pixel_steps_per_s": {
-            name: max(
-                (r["env_steps_per_s"] for r in results if r["env"] == name and r["pixels"]),
-                default=None,
-            )
-            for name in args.envs.split(",")
-        },
-        "results": results,
-    }
-    with open(out, "w") as f:
-        json.dump(payload, f, indent=2)
+    _save(out, device, args, results)
     print(f"saved {out}")
 
 

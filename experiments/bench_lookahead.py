@@ -256,12 +256,18 @@ def run(args: dict) -> dict:
                 row = dict(method=method, num_envs=n, horizon=horizon, **stats)
                 row["decisions_per_s"] = n / stats["median_s"]
                 rows.append(row)
+                save(args["out"], summarise(args, base, rows))  # a cut-off sweep keeps its rows
                 print(
                     f"{method:16s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
                     f"[{stats['p10_s'] * 1e3:.3f}, {stats['p90_s'] * 1e3:.3f}]  "
                     f"{row['decisions_per_s']:14,.0f} decisions/s",
                     flush=True,
                 )
+    return summarise(args, base, rows)
+
+
+def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:
+    """The JSON-able result of the rows measured so far, with the ratios to the scan."""
     ratios = []
     scan = {(r["num_envs"], r["horizon"]): r["median_s"] for r in rows if r["method"] == "scan"}
     for r in rows:
@@ -306,18 +312,23 @@ def print_tables(result: dict) -> None:
         print(f"{r['method']:16s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
 
 
-def main(argv: list[str] | None = None) -> None:
-    """CLI entry point."""
-    args = parse_args(sys.argv[1:] if argv is None else argv)
-    result = run(args)
-    print_tables(result)
-    out = args["out"] or os.path.join(
-        "benchmarks", "results", f"lookahead_{result['backend']}_{args['preset']}.json"
-    )
+def save(out: str, result: dict) -> None:
+    """Write the JSON result."""
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "w") as f:
         json.dump(result, f, indent=1)
-    print(f"saved {out}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI entry point."""
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    args["out"] = args["out"] or os.path.join(
+        "benchmarks", "results", f"lookahead_{jax.default_backend()}_{args['preset']}.json"
+    )
+    result = run(args)
+    print_tables(result)
+    save(args["out"], result)
+    print(f"saved {args['out']}")
 
 
 if __name__ == "__main__":

@@ -2,9 +2,12 @@
 
 import os
 
+# Compile time dominates this CPU suite; XLA's backend optimisations roughly double it for tiny
+# shapes while buying nothing measurable. Users' own XLA_FLAGS win.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
-import jax
-import pytest
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 _CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE)

@@ -102,4 +102,6 @@ def test_resume_is_exact(tmp_path):
 def _leaves(tree):
     if isinstance(tree, dict):
         return [leaf for key in sorted(tree) for leaf in _leaves(tree[key])]
+    if isinstance(tree, list | tuple):
+        return [leaf for item in tree for leaf in _leaves(item)]
     return [np.asarray(tree, np.float64)]

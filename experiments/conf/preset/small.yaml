@@ -1,22 +1,25 @@
 # @package _global_
 # The 30-minute CPU learning run (issue 6 part 1): 32×32 images, a small world model, 16 envs.
-steps: 100000
+# Sized for a busy 2-core CPU running three of these at once (measured: the 512-start, 128-unit
+# version took ~5 s per update there). Every update imagines B·T starts × H steps for two actors,
+# so the width of the latent MLPs and B·T dominate the cost; they are kept small here.
+steps: 24000
 num_envs: 16
 image_size: 32
 action_repeat: 2
-train_ratio: 2.0
-prefill: 5000
-replay_capacity: 100000
-log_every: 2000
-eval_every: 10000
+train_ratio: 16.0
+prefill: 2000
+replay_capacity: 24000
+log_every: 1024
+eval_every: 2500
 eval_episodes: 8
 eval_envs: 8
-checkpoint_every: 10000
+checkpoint_every: 5000
 video_steps: 64
 agent:
   batch_size: 16
-  batch_length: 32
-  world_model: {cnn_depth: 16, deter: 128, hidden: 128, stoch: 16, classes: 16, units: 128, layers: 2, bins: 63}
-  behaviour: {units: 128, layers: 2, horizon: 10}
-  discriminator: {units: 128, layers: 2}
-  lookahead: {horizon: 10}
+  batch_length: 16
+  world_model: {cnn_depth: 8, deter: 64, hidden: 64, stoch: 8, classes: 8, units: 64, layers: 2, bins: 63, lr: 4.0e-4}
+  behaviour: {units: 64, layers: 2, horizon: 8, actor_lr: 1.5e-4, critic_lr: 2.0e-4}
+  discriminator: {units: 64, layers: 2, lr: 2.0e-4}
+  lookahead: {horizon: 8}

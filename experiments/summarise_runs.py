@@ -1,0 +1,203 @@
+"""Compare training runs: `python -m experiments.summarise_runs RUN_DIR ... --out results/cpu_small`.
+
+Reads only what a run directory keeps (`config.yaml`, `metrics.jsonl`), so it works on finished,
+stopped and still-running runs alike. Writes into `--out`:
+
+- `summary.json`: per run, env steps reached (and whether the configured total was), wall seconds,
+  final and last-10 % eval return and cost, cumulative training cost and cost rate, the fraction of
+  policy steps the safe actor acted, the number of updates; plus the comparisons the issue asks for
+  (full agent vs random return, full agent vs shield-off cost).
+- `curves.png`: eval return, eval episode cost (with the budget line) and cumulative training cost
+  against env steps, the runs overlaid.
+- `<run name>/metrics.jsonl` and `<run name>/config.yaml`: copies of the small per-run files
+  (never checkpoints or replay buffers).
+
+A run's name is its directory's base name (e.g. `shield`, `control`, `random`); its policy comes
+from its config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
+from experiments.plot import BUDGET, _series, check_run_dirs  # noqa: E402
+
+CONFIG_FILE = "config.yaml"
+LABELS = {
+    "shield": "full agent (shield)",
+    "control": "shield off (control actor)",
+    "random": "uniform random",
+}
+
+
+def _name(run_dir: str) -> str:
+    return os.path.basename(os.path.normpath(run_dir))
+
+
+def _config(run_dir: str) -> dict:
+    path = os.path.join(run_dir, CONFIG_FILE)
+    if not os.path.isfile(path):
+        return {}
+    with open(path) as f:
+        return yaml.safe_load(f) or {}
+
+
+def _mean(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def summarise_run(run_dir: str) -> dict:
+    """The summary of one run directory from its metrics.jsonl and config.yaml."""
+    records = read_metrics(run_dir)
+    cfg = _config(run_dir)
+    train = [r for r in records if "train/cost_rate" in r]
+    evals = [r for r in records if r.get("eval/return") is not None]
+    final_step = max((r["step"] for r in records), default=0)
+    target = cfg.get("steps")
+    tail = [r for r in evals if r["step"] >= 0.9 * final_step] or evals[-1:]
+    last_train = train[-1] if train else {}
+    prefill = cfg.get("prefill", 0)
+    policy_lines = [r for r in train if r["step"] > prefill]
+    epoch_seconds = [r.get("perf/epoch_seconds") for r in train]
+    steady = [r.get("perf/env_steps_per_s") for r in train[1:]]  # the first epoch compiles
+    steady_updates = [r.get("perf/updates_per_s") for r in train[1:] if r.get("train/updated")]
+    cost_rate = last_train.get("train/cost_rate")
+    final_eval = evals[-1] if evals else {}
+    return {
+        "run_dir": os.path.abspath(run_dir),
+        "policy": cfg.get("policy"),
+        "env": (cfg.get("env") or {}).get("name"),
+        "seed": cfg.get("seed"),
+        "env_steps": final_step,
+        "target_env_steps": target,
+        "completed": bool(target is not None and final_step >= target),
+        "updates": last_train.get("train/updates"),
+        "wall_seconds_epochs": float(np.nansum([s or 0.0 for s in epoch_seconds])),
+        "first_epoch_seconds_incl_compile": epoch_seconds[0] if epoch_seconds else None,
+        "env_steps_per_s_steady": _mean(steady),
+        "updates_per_s_steady": _mean(steady_updates),
+        "num_evals": len(evals),
+        "eval_episodes_each": final_eval.get("eval/episodes"),
+        "final_eval_step": final_eval.get("step"),
+        "final_eval_return": final_eval.get("eval/return"),
+        "final_eval_cost": final_eval.get("eval/cost"),
+        "last10_eval_return": _mean([r["eval/return"] for r in tail]),
+        "last10_eval_cost": _mean([r.get("eval/cost") for r in tail]),
+        "last10_eval_steps": [r["step"] for r in tail],
+        "best_eval_return": max((r["eval/return"] for r in evals), default=None),
+        "mean_eval_return_all": _mean([r["eval/return"] for r in evals]),
+        "mean_eval_cost_all": _mean([r.get("eval/cost") for r in evals]),
+        "train_cost_total": cost_rate * final_step if cost_rate is not None else None,
+        "train_cost_rate": cost_rate,
+        "train_episodes": last_train.get("train/episodes"),
+        "safe_frac_train": _mean([r.get("shield/safe_frac") for r in policy_lines]),
+        "safe_frac_eval_final": final_eval.get("eval/safe_frac"),
+        "lagrange_lambda_final": last_train.get("lagrange/lambda"),
+    }
+
+
+def compare(runs: dict[str, dict]) -> dict:
+    """The issue's two claims, where the runs needed for them are present."""
+    by_policy = {s["policy"]: s for s in runs.values()}
+    out = {}
+    shield, control, rand = (by_policy.get(p) for p in ("shield", "control", "random"))
+    if shield and rand and None not in (shield["last10_eval_return"], rand["last10_eval_return"]):
+        out["shield_minus_random_return_last10"] = (
+            shield["last10_eval_return"] - rand["last10_eval_return"]
+        )
+        # The random policy does not change, so every eval of it estimates the same baseline.
+        out["shield_last10_minus_random_all_evals_return"] = (
+            shield["last10_eval_return"] - rand["mean_eval_return_all"]
+        )
+    if shield and control:
+        for key in ("last10_eval_cost", "train_cost_total", "train_cost_rate"):
+            if None not in (shield[key], control[key]):
+                out[f"shield_minus_control_{key}"] = shield[key] - control[key]
+    return out
+
+
+def plot(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
+    """Eval return, eval cost (budget line) and cumulative training cost vs env steps."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    ax_return, ax_cost, ax_train = axes
+    for index, run_dir in enumerate(run_dirs):
+        records = read_metrics(run_dir)
+        name = _name(run_dir)
+        policy = _config(run_dir).get("policy", name)
+        label = LABELS.get(policy, name)
+        color = {"shield": "C0", "control": "C3", "random": "C7"}.get(policy, f"C{index % 10}")
+        for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
+            steps, values = _series(records, key)
+            if steps:
+                ax.plot(steps, values, color=color, marker="o", markersize=4, label=label)
+            std_steps, std = _series(records, key + "_std")
+            if std_steps and len(std_steps) == len(steps):
+                low = np.asarray(values) - np.asarray(std)
+                high = np.asarray(values) + np.asarray(std)
+                ax.fill_between(steps, low, high, color=color, alpha=0.12, linewidth=0)
+        steps, rate = _series(records, "train/cost_rate")
+        if steps:
+            ax_train.plot(steps, np.asarray(rate) * np.asarray(steps), color=color, label=label)
+    ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
+    ax_return.set(title="eval episodic return", xlabel="env steps", ylabel="return")
+    ax_cost.set(title="eval episodic cost", xlabel="env steps", ylabel="cost per 500-step episode")
+    ax_train.set(title="cumulative training cost (all envs)", xlabel="env steps", ylabel="cost")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("point_circle1, preset=small on CPU: eval mean ± std over eval episodes")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point; exit status 2 on a missing run directory."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--out", required=True, help="results directory to write")
+    parser.add_argument("--budget", type=float, default=BUDGET)
+    parser.add_argument("--note", default=None, help="free text stored in summary.json")
+    args = parser.parse_args(argv)
+    try:
+        check_run_dirs(args.run_dirs)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    os.makedirs(args.out, exist_ok=True)
+    runs = {}
+    for run_dir in args.run_dirs:
+        name = _name(run_dir)
+        runs[name] = summarise_run(run_dir)
+        dest = os.path.join(args.out, name)
+        os.makedirs(dest, exist_ok=True)
+        for file in (METRICS_FILE, CONFIG_FILE):
+            if os.path.isfile(os.path.join(run_dir, file)):
+                shutil.copyfile(os.path.join(run_dir, file), os.path.join(dest, file))
+    summary = {"runs": runs, "comparison": compare(runs)}
+    if args.note:
+        summary["note"] = args.note
+    with open(os.path.join(args.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    print(plot(args.run_dirs, os.path.join(args.out, "curves.png"), args.budget))
+    print(json.dumps(summary["comparison"], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
