@@ -1,4 +1,4 @@
-"""Compare training runs: `python -m experiments.summarise_runs RUN_DIR ... --out results/cpu_small`.
+"""Compare runs: `python -m experiments.summarise_runs RUN_DIR ... --out results/cpu_small`.
 
 Reads only what a run directory keeps (`config.yaml`, `metrics.jsonl`), so it works on finished,
 stopped and still-running runs alike. Writes into `--out`:
