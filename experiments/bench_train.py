@@ -25,6 +25,7 @@ from experiments import config as config_lib
 from experiments import loop as loop_lib
 from experiments import replay as replay_lib
 from experiments import train as train_lib
+from experiments.bench_lookahead import timed
 from nightmare_jax import Agent
 
 OWN_KEYS = {"epochs": 3, "out": None}
@@ -48,13 +49,7 @@ def parse(argv: list[str]) -> tuple[dict, list[str]]:
 
 def seconds(fn, repeats: int) -> float:
     """Median wall seconds of fn() after one warm-up call."""
-    jax.block_until_ready(fn())
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+    return timed(fn, repeats)["median_s"]
 
 
 def run(own: dict, overrides: list[str]) -> dict:
