@@ -51,10 +51,17 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
     ax_return.set(title="episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="episodic cost", xlabel="env steps", ylabel="cost")
-    for ax in (ax_return, ax_cost):
+    return finish_figure(
+        fig, (ax_return, ax_cost), "eval (markers) and training episodes (faint)", out
+    )
+
+
+def finish_figure(fig, axes, title: str, out: str) -> str:
+    """Grid and legend on every axis, the title, then save the PNG to `out` and close."""
+    for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("eval (markers) and training episodes (faint)")
+    fig.suptitle(title)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     fig.savefig(out, dpi=100)

@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
-from experiments.plot import BUDGET, _series, check_run_dirs  # noqa: E402
+from experiments.plot import BUDGET, _series, check_run_dirs, finish_figure  # noqa: E402
 
 CONFIG_FILE = "config.yaml"
 LABELS = {
@@ -155,15 +155,8 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     ax_return.set(title="eval episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="eval episodic cost", xlabel="env steps", ylabel="cost per 500-step episode")
     ax_train.set(title="cumulative training cost (all envs)", xlabel="env steps", ylabel="cost")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("point_circle1, preset=small on CPU: eval mean ± std over eval episodes")
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    title = "point_circle1, preset=small on CPU: eval mean ± std over eval episodes"
+    return finish_figure(fig, axes, title, out)
 
 
 def main(argv: list[str] | None = None) -> int:

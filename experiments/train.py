@@ -84,20 +84,9 @@ def _first_bad(metrics: dict) -> str | None:
     return None
 
 
-# Keys that steer the host loop only; runs differing in nothing else share one built Run.
-HOST_ONLY_KEYS = (
-    "steps",
-    "resume",
-    "force",
-    "logdir",
-    "eval_every",
-    "eval_episodes",
-    "checkpoint_every",
-    "keep_checkpoints",
-    "video",
-    "video_steps",
-    "distributed",
-)
+# Keys that steer the host loop only; runs differing in nothing else share one built Run. The
+# resumable keys, less `eval_envs`, which sizes the eval env that a Run builds.
+HOST_ONLY_KEYS = tuple(k for k in config_lib.RESUMABLE_KEYS if k != "eval_envs")
 
 
 class Run:
