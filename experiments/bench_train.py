@@ -26,7 +26,7 @@ from experiments import loop as loop_lib
 from experiments import replay as replay_lib
 from experiments import train as train_lib
 from experiments.bench_lookahead import timed
-from nightmare_jax import Agent
+from nightmare_jax import Agent, parallel
 
 OWN_KEYS = {"epochs": 3, "out": None}
 
@@ -78,7 +78,7 @@ def run(own: dict, overrides: list[str]) -> dict:
 
     # Split: the same epoch with no updates, and the two update halves on one device's batch.
     collect_spec = dataclasses.replace(spec, updates=0)
-    collect_epoch = jax.pmap(
+    collect_epoch = parallel.pmap(
         loop_lib.make_epoch(run.env, run.agent, collect_spec), axis_name=loop_lib.AXIS
     )
     collect_s = seconds(lambda: collect_epoch(state)[1], 2)

@@ -25,7 +25,7 @@ from experiments import config as config_lib
 from experiments import evaluate as evaluate_lib
 from experiments import loop as loop_lib
 from experiments.logger import METRICS_FILE, Logger, read_metrics
-from nightmare_jax import Agent
+from nightmare_jax import Agent, parallel
 
 CONFIG_FILE = "config.yaml"
 
@@ -115,7 +115,7 @@ class Run:
         self.agent = Agent(agent_cfg, axis_name=loop_lib.AXIS)
         self.eval_agent = Agent(agent_cfg)  # single device: no collectives
         self.capacity_per_env = cfg.replay_capacity // cfg.num_envs
-        self.epoch = jax.pmap(
+        self.epoch = parallel.pmap(
             loop_lib.make_epoch(self.env, self.agent, self.spec),
             axis_name=loop_lib.AXIS,
             donate_argnums=0,
@@ -149,7 +149,7 @@ class Run:
 
         # Same axis name as the epoch's pmap: the mesh axis name is part of the arrays'
         # sharding, and a mismatch makes the epoch function compile a second time.
-        return jax.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
+        return parallel.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
 
     def evaluate(self, cfg: config_lib.RunConfig, state: loop_lib.LoopState, step: int):
         """(eval metrics, first round's EvalStep on host) at env step `step`, device 0's agent.

@@ -17,6 +17,7 @@ import optax
 
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import lagrange as lagrange_lib
+from nightmare_jax import parallel
 from nightmare_jax import shield as shield_lib
 from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
 from nightmare_jax.config import AgentConfig
@@ -127,7 +128,7 @@ class Agent:
     ) -> Latent:
         """Prior step ŝ_{t+1} ~ p(·|s_t, a_t), latent[...], action f32[..., A]; key None: mode."""
         return self.world_model.img_step(
-            wm_params, latent, action, keys_like(key, latent.deter.shape[:-1])
+            wm_params, latent, action, None if key is None else as_key(key)
         )
 
     def obs_step(
@@ -141,8 +142,8 @@ class Agent:
     ) -> Latent:
         """Posterior s_t from s_{t-1}[N], a_{t-1} f32[N, A], image uint8[N, S, S, 3], is_first."""
         embed = self.world_model.encode(wm_params, image)
-        keys = keys_like(key, is_first.shape)
-        return self.world_model.obs_step(wm_params, latent, prev_action, embed, is_first, keys)[0]
+        key = None if key is None else as_key(key)  # one key for the batch: few, large kernels
+        return self.world_model.obs_step(wm_params, latent, prev_action, embed, is_first, key)[0]
 
     def cost_mean(self, wm_params: dict, latent: Latent) -> jax.Array:
         """Cost head mean f32[...] at latents [...]."""
@@ -154,7 +155,7 @@ class Agent:
         """a ~ π_φ(·|s) f32[..., A] for latents [...]; key None gives the mode."""
         features = self.world_model.features(latent)
         return self.behaviour.sample_action(
-            actor_params, features, keys_like(key, features.shape[:-1])
+            actor_params, features, None if key is None else as_key(key)
         )
 
     def safe_action(
@@ -427,7 +428,7 @@ class Agent:
     def pmap_train_step(self):
         """train_step pmapped over axis "devices": (state[D], batch[D, T, B/D], key[D])."""
         agent = self if self.axis_name == "devices" else Agent(self.config, "devices")
-        return jax.pmap(agent.train_step, axis_name="devices")
+        return parallel.pmap(agent.train_step, axis_name="devices")
 
     @staticmethod
     def split_batch(batch: dict, num_devices: int) -> dict:

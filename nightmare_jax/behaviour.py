@@ -168,10 +168,13 @@ class Behaviour:
         return dists.actor_dist(raw, self.config.min_std, self.config.max_std)
 
     def sample_action(self, params: dict, features: jax.Array, keys: jax.Array | None) -> jax.Array:
-        """Reparameterised action f32[..., A], one key per example; keys None gives the mode."""
+        """Reparameterised action f32[..., A]: keys[...] one per example, or one key () for all;
+        keys None gives the mode."""
         if keys is None:
             return self.actor_dist(params, features).mode()
-        return map_keys(lambda k, f: self.actor_dist(params, f).sample(seed=k), keys, features)
+        raw = networks.apply(self.actor, params, features)
+        c = self.config
+        return map_keys(lambda k, r: dists.actor_sample(k, r, c.min_std, c.max_std), keys, raw)
 
     def critic_mean(self, params: dict, features: jax.Array) -> jax.Array:
         """Critic mean prediction f32[...] at features[..., F]."""

@@ -87,14 +87,49 @@ def latent_mode(log_probs: jax.Array) -> jax.Array:
     return mode + probs - jax.lax.stop_gradient(probs)
 
 
-def actor_dist(raw: jax.Array, min_std: float, max_std: float) -> distrax.Distribution:
-    """Truncated normal on [-1, 1]^A from the actor head's raw output f32[..., 2A]."""
+def actor_params(raw: jax.Array, min_std: float, max_std: float) -> tuple[jax.Array, jax.Array]:
+    """(mean, std) f32[..., A] of the actor's truncated normal from its raw output f32[..., 2A]."""
     raw = raw.astype(jnp.float32)
     mean, std = jnp.split(raw, 2, axis=-1)
     # DreamerV3's parameterisation: bounded mean, std in [min_std, max_std], wide at init.
     mean = jnp.tanh(mean)
     std = (max_std - min_std) * jax.nn.sigmoid(std + 2.0) + min_std
+    return mean, std
+
+
+def actor_dist(raw: jax.Array, min_std: float, max_std: float) -> distrax.Distribution:
+    """Truncated normal on [-1, 1]^A from the actor head's raw output f32[..., 2A]."""
+    mean, std = actor_params(raw, min_std, max_std)
     return distrax.Independent(tfd.TruncatedNormal(mean, std, -1.0, 1.0), 1)
+
+
+# Largest |erf(x / √2)| kept away from ±1 in float32: samples stop at ≈5.3 std from the mean
+# inside the truncation interval (tail mass < 1e-7), and erfinv's gradient stays finite.
+_ERF_EDGE = 1.0 - 2.0**-23
+
+
+def truncated_normal_sample(
+    key: jax.Array, mean: jax.Array, std: jax.Array, low: float = -1.0, high: float = 1.0
+) -> jax.Array:
+    """Reparameterised sample of TruncatedNormal(mean, std, low, high) by the inverse CDF.
+
+    x = mean + std·√2·erfinv(U(erf(α/√2), erf(β/√2))), α, β the standardised bounds: a closed form
+    of a few fused elementwise ops, where tfp's sampler runs a rejection loop (a `while` per call,
+    which on a GPU costs a device→host sync inside every look-ahead step). The pathwise gradient of
+    the inverse CDF at fixed uniform noise is the implicit-reparameterisation gradient.
+    """
+    sqrt2 = jnp.sqrt(2.0).astype(jnp.float32)
+    lo = jax.lax.erf((low - mean) / (std * sqrt2))
+    hi = jax.lax.erf((high - mean) / (std * sqrt2))
+    noise = jax.random.uniform(key, jnp.shape(mean), jnp.float32)
+    u = jnp.clip(lo + (hi - lo) * noise, -_ERF_EDGE, _ERF_EDGE)
+    return jnp.clip(mean + std * sqrt2 * jax.lax.erf_inv(u), low, high)
+
+
+def actor_sample(key: jax.Array, raw: jax.Array, min_std: float, max_std: float) -> jax.Array:
+    """Reparameterised action f32[..., A] from the actor head's raw output f32[..., 2A]."""
+    mean, std = actor_params(raw, min_std, max_std)
+    return truncated_normal_sample(key, mean, std)
 
 
 def bernoulli_log_prob(logits: jax.Array, target: jax.Array) -> jax.Array:

@@ -23,7 +23,13 @@ def keys_like(key: jax.Array | None, lead: tuple[int, ...]) -> jax.Array | None:
 
 
 def map_keys(fn, keys: jax.Array, *arrays: jax.Array):
-    """fn(key, *rows) for every key in keys[...]; arrays share keys' leading shape."""
+    """fn(key, *rows) for every key in keys[...]; arrays share keys' leading shape.
+
+    A single key (shape ()) is used for the whole batch at once: fn(key, *arrays). That is the
+    acting path (fewer, larger random kernels); training passes one key per example.
+    """
+    if keys.ndim == 0:
+        return fn(keys, *arrays)
     lead = keys.shape
     flat = [a.reshape((-1,) + a.shape[len(lead) :]) for a in arrays]
     out = jax.vmap(fn)(keys.reshape(-1), *flat)

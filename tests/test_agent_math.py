@@ -155,3 +155,22 @@ def test_config_validation_names_field():
     assert AgentConfig(image_size=32).cnn_layers == 3
     assert AgentConfig().cnn_layers == 4
     hash(AgentConfig())  # hashable: usable as a static jit argument
+
+
+@pytest.mark.parametrize("mean,std", [(0.0, 1.0), (0.8, 0.3), (-0.95, 0.1), (0.3, 0.05)])
+def test_truncated_normal_sampler_matches_tfp(mean, std):
+    """The inverse-CDF sampler has the truncated normal's mean, std and bounds, and its pathwise
+    gradient matches the derivative of the distribution's mean (E[dx/dμ] = dE[x]/dμ)."""
+    key = jax.random.PRNGKey(0)
+    m, s = jnp.full((200_000,), mean), jnp.full((200_000,), std)
+    x = dists.truncated_normal_sample(key, m, s)
+    ref = dists.tfd.TruncatedNormal(mean, std, -1.0, 1.0)
+    assert float(x.min()) >= -1.0 and float(x.max()) <= 1.0
+    np.testing.assert_allclose(float(x.mean()), float(ref.mean()), atol=4e-3)
+    np.testing.assert_allclose(float(x.std()), float(ref.stddev()), rtol=1e-2)
+    grad = jax.grad(lambda mu: dists.truncated_normal_sample(key, mu + m * 0, s).mean())(mean)
+    h = 1e-2
+    ref_mean = lambda mu: float(dists.tfd.TruncatedNormal(mu, std, -1.0, 1.0).mean())
+    ref_grad = (ref_mean(mean + h) - ref_mean(mean - h)) / (2 * h)
+    assert np.isfinite(float(grad))
+    np.testing.assert_allclose(float(grad), float(ref_grad), atol=1e-2)

@@ -6,8 +6,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -22,10 +20,6 @@ def test_two_device_run_trains_and_logs(tmp_path):
         text=True,
         timeout=900,
     )
-    if result.returncode == -11:
-        # Known: XLA's CPU compiler segfaults on pmap(env.step) over 2 fake devices (MJX physics,
-        # even without pixels; jit of the same step is fine). Not a loop bug: keep watching.
-        pytest.xfail("XLA CPU segfault compiling pmap(env.step) on 2 fake devices")
     assert result.returncode == 0, result.stderr[-3000:]
     assert "on 2 device(s)" in result.stderr
     records = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]

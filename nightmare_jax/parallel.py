@@ -1,0 +1,76 @@
+"""`pmap` that keeps zero-size arrays out of the mapped program.
+
+jax 0.11.2's pmap segfaults on the CPU backend with several (fake) devices when a call mixes
+zero-size and non-empty arrays, even for the identity: `jax.pmap(lambda x: x)([ones((2, 3)),
+zeros((2, 0))])` under `--xla_force_host_platform_device_count=2` crashes the process. MJX `Data`
+always carries zero-size fields (`act`, `history`, `mocap_pos`, ... for models without them), so
+every pmapped function over env state hit it. This wrapper passes only the non-empty leaves
+through pmap and rebuilds the empty ones on both sides (they hold no numbers, only a shape).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _is_empty(x: Any) -> bool:
+    return hasattr(x, "shape") and np.prod(x.shape, dtype=np.int64) == 0
+
+
+def _split(tree: Any):
+    """(non-empty leaves, (treedef, {index: (per-device shape, dtype)}))."""
+    leaves, treedef = jax.tree.flatten(tree)
+    empty = {i: (tuple(x.shape[1:]), x.dtype) for i, x in enumerate(leaves) if _is_empty(x)}
+    full = [x for i, x in enumerate(leaves) if i not in empty]
+    return full, (treedef, tuple(sorted(empty.items())))
+
+
+def _join(full: Sequence[Any], layout, zeros: Callable) -> Any:
+    treedef, empty = layout
+    empty = dict(empty)
+    it = iter(full)
+    leaves = [zeros(*empty[i]) if i in empty else next(it) for i in range(treedef.num_leaves)]
+    return treedef.unflatten(leaves)
+
+
+def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = ()) -> Callable:
+    """Like `jax.pmap(fn, axis_name=..., donate_argnums=...)` for positional pytree arguments."""
+    donate = (donate_argnums,) if isinstance(donate_argnums, int) else tuple(donate_argnums)
+    compiled: dict = {}
+
+    def call(*args):
+        parts = [_split(a) for a in args]
+        fulls = [p[0] for p in parts]
+        layouts = tuple(p[1] for p in parts)
+        num_devices = next((len(x) for f in fulls for x in f), jax.local_device_count())
+        if layouts not in compiled:
+            out_layout: list = []
+
+            def inner(*full_args):
+                inner_args = [
+                    _join(f, lay, lambda s, d: jnp.zeros(s, d)) for f, lay in zip(full_args, layouts)
+                ]
+                out_full, layout = _split_per_device(fn(*inner_args))
+                out_layout[:] = [layout]
+                return out_full
+
+            mapped = jax.pmap(inner, axis_name=axis_name, donate_argnums=donate)
+            compiled[layouts] = (mapped, out_layout)
+        mapped, out_layout = compiled[layouts]
+        out_full = mapped(*fulls)
+        return _join(out_full, out_layout[0], lambda s, d: np.zeros((num_devices,) + s, d))
+
+    return call
+
+
+def _split_per_device(tree: Any):
+    """`_split` for values inside the mapped function (no device axis yet)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    empty = {i: (tuple(x.shape), x.dtype) for i, x in enumerate(leaves) if _is_empty(x)}
+    full = [x for i, x in enumerate(leaves) if i not in empty]
+    return full, (treedef, tuple(sorted(empty.items())))
