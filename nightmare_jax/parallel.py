@@ -53,7 +53,7 @@ def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = (
 
             def inner(*full_args):
                 inner_args = [
-                    _join(f, lay, lambda s, d: jnp.zeros(s, d)) for f, lay in zip(full_args, layouts)
+                    _join(f, lay, jnp.zeros) for f, lay in zip(full_args, layouts, strict=True)
                 ]
                 out_full, layout = _split_per_device(fn(*inner_args))
                 out_layout[:] = [layout]
