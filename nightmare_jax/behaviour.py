@@ -218,7 +218,7 @@ class Behaviour:
         decay = c.return_norm_decay
         low = decay * norm.low + (1 - decay) * jnp.percentile(flat, c.return_norm_low)
         high = decay * norm.high + (1 - decay) * jnp.percentile(flat, c.return_norm_high)
-        scale = jnp.maximum(1.0, high - low)
+        scale = jnp.maximum(c.return_norm_floor, high - low)
         loss = -jnp.mean(r.weight * (r.returns / scale + c.entropy * r.entropy))
         metrics = {
             "control/loss": loss,

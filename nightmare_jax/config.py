@@ -50,7 +50,12 @@ class WorldModelConfig:
     units: int = 512  # reward / cost / continue head MLP width
     layers: int = 2  # reward / cost / continue head MLP depth
     bins: int = 255  # two-hot bins of reward and cost heads (symlog space)
-    reward_scale: float = 1.0  # α_r
+    reward_scale: float = 1.0  # α_r, the weight of the reward head's loss
+    # κ: the reward head learns κ·r. Circle rewards are ~0.01 per step early on, a small fraction
+    # of a two-hot bin; κ > 1 makes them resolvable. The control actor then maximises κ·return
+    # (the return normaliser makes that scale-free once returns exceed the floor); all reported
+    # returns stay in env units.
+    reward_multiplier: float = 1.0
     cost_scale: float = 1.0  # α_c
     kl_dyn: float = 0.5  # β_dyn (0 gives the paper's literal loss)
     kl_rep: float = 0.1  # β_rep
@@ -67,6 +72,7 @@ class WorldModelConfig:
         if not 0 <= self.unimix < 1:
             raise ValueError(f"{name}.unimix must be in [0, 1), got {self.unimix!r}")
         _non_negative(name, reward_scale=self.reward_scale, cost_scale=self.cost_scale)
+        _positive(name, reward_multiplier=self.reward_multiplier)
         _non_negative(name, kl_dyn=self.kl_dyn, kl_rep=self.kl_rep, free_nats=self.free_nats)
 
 
@@ -86,6 +92,9 @@ class BehaviourConfig:
     return_norm_decay: float = 0.99  # EMA decay of the return percentiles
     return_norm_low: float = 5.0  # percentiles of the control return normalisation
     return_norm_high: float = 95.0
+    # Returns are divided by max(floor, P95 − P5): DreamerV3's floor of 1 keeps the actor near its
+    # entropy maximum while returns are below 1 in reward units.
+    return_norm_floor: float = 1.0
     min_std: float = 0.1  # actor scale range (before truncation to [-1, 1])
     max_std: float = 1.0
     imitation_scale: float = 1.0  # weight of the imitation term in the safe actor's loss
@@ -94,6 +103,7 @@ class BehaviourConfig:
         name = "BehaviourConfig"
         _positive(name, units=self.units, layers=self.layers, horizon=self.horizon)
         _positive(name, actor_lr=self.actor_lr, critic_lr=self.critic_lr, min_std=self.min_std)
+        _positive(name, return_norm_floor=self.return_norm_floor)
         _unit_interval(name, discount=self.discount, slow_critic_rate=self.slow_critic_rate)
         _unit_interval(name, return_norm_decay=self.return_norm_decay)
         if not 0 <= self.return_lambda <= 1:

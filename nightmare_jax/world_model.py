@@ -251,7 +251,8 @@ class WorldModel:
         head = self._head(wm.bins, True)
         reward_logits = networks.apply(head, params["reward"], feat)
         cost_logits = networks.apply(head, params["cost"], feat)
-        reward_loss = -dists.twohot_log_prob(reward_logits, batch["reward"], self.bins)
+        reward_target = wm.reward_multiplier * batch["reward"]
+        reward_loss = -dists.twohot_log_prob(reward_logits, reward_target, self.bins)
         cost_loss = -dists.twohot_log_prob(cost_logits, batch["cost"], self.bins)
         cont_logits = networks.apply(self._head(1, False), params["cont"], feat)[..., 0]
         cont_target = 1.0 - batch["is_terminal"].astype(jnp.float32)

@@ -19,7 +19,8 @@ video_steps: 64
 agent:
   batch_size: 16
   batch_length: 16
-  world_model: {cnn_depth: 8, deter: 64, hidden: 64, stoch: 8, classes: 8, units: 64, layers: 2, bins: 63, lr: 4.0e-4}
+  world_model: {cnn_depth: 8, deter: 64, hidden: 64, stoch: 8, classes: 8, units: 64, layers: 2, bins: 255, lr: 4.0e-4,
+                reward_multiplier: 10.0}
   behaviour: {units: 64, layers: 2, horizon: 8, actor_lr: 1.5e-4, critic_lr: 2.0e-4}
   discriminator: {units: 64, layers: 2, lr: 2.0e-4}
   lookahead: {horizon: 8}
