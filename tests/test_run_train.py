@@ -105,3 +105,33 @@ def _leaves(tree):
     if isinstance(tree, list | tuple):
         return [leaf for item in tree for leaf in _leaves(item)]
     return [np.asarray(tree, np.float64)]
+
+
+def test_diagnose_reports_heads_and_actor(cli_run, tmp_path):
+    run_dir, _ = cli_run
+    out = tmp_path / "diagnosis.json"
+    result = subprocess.run(
+        [sys.executable, "-m", "experiments.diagnose", run_dir, "--batches", "2", "--horizon", "3"]
+        + ["--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.load(open(out))
+    assert report["env_step"] == 2048 and report["samples"] > 0
+    for head in ("posterior_reward", "open_loop_reward", "posterior_cost", "open_loop_cost"):
+        assert -1.0 <= report[head]["corr"] <= 1.0 and np.isfinite(report[head]["mae"]), head
+    assert 0.0 <= report["actor_at_bound"] <= 1.0 and report["actor_std"] > 0
+
+
+def test_diagnose_names_a_missing_run_dir(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "experiments.diagnose", str(tmp_path / "nope")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode != 0 and "not a run directory" in result.stderr

@@ -21,6 +21,6 @@ agent:
   batch_length: 16
   world_model: {cnn_depth: 8, deter: 64, hidden: 64, stoch: 8, classes: 8, units: 64, layers: 2, bins: 255, lr: 4.0e-4,
                 reward_multiplier: 10.0}
-  behaviour: {units: 64, layers: 2, horizon: 8, actor_lr: 1.5e-4, critic_lr: 2.0e-4}
+  behaviour: {units: 64, layers: 2, horizon: 8, actor_lr: 1.5e-4, critic_lr: 2.0e-4, entropy: 3.0e-3}
   discriminator: {units: 64, layers: 2, lr: 2.0e-4}
   lookahead: {horizon: 8}
