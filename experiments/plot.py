@@ -69,17 +69,33 @@ def finish_figure(fig, axes, title: str, out: str) -> str:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """CLI entry point; exit status 2 on a missing run directory."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def run_dirs_parser(description: str, out_help: str, out_required: bool = False):
+    """The argument parser both run-directory CLIs share: RUN_DIR..., --out, --budget."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
-    parser.add_argument("--out", help="PNG path (default: RUN_DIR/curves.png of the first run)")
+    parser.add_argument("--out", required=out_required, help=out_help)
     parser.add_argument("--budget", type=float, default=BUDGET)
+    return parser
+
+
+def parse_run_dirs(parser: argparse.ArgumentParser, argv: list[str] | None):
+    """Parsed arguments, or None after printing the error when a run directory is missing."""
     args = parser.parse_args(argv)
     try:
         check_run_dirs(args.run_dirs)
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
+        return None
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point; exit status 2 on a missing run directory."""
+    parser = run_dirs_parser(
+        __doc__.splitlines()[0], "PNG path (default: RUN_DIR/curves.png of the first run)"
+    )
+    args = parse_run_dirs(parser, argv)
+    if args is None:
         return 2
     out = args.out or os.path.join(args.run_dirs[0], "curves.png")
     print(plot_runs(args.run_dirs, out, args.budget))

@@ -18,7 +18,6 @@ from its config.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -32,7 +31,13 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
-from experiments.plot import BUDGET, _series, check_run_dirs, finish_figure  # noqa: E402
+from experiments.plot import (  # noqa: E402
+    BUDGET,
+    _series,
+    finish_figure,
+    parse_run_dirs,
+    run_dirs_parser,
+)
 
 CONFIG_FILE = "config.yaml"
 LABELS = {
@@ -161,16 +166,10 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point; exit status 2 on a missing run directory."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
-    parser.add_argument("--out", required=True, help="results directory to write")
-    parser.add_argument("--budget", type=float, default=BUDGET)
+    parser = run_dirs_parser(__doc__.splitlines()[0], "results directory to write", True)
     parser.add_argument("--note", default=None, help="free text stored in summary.json")
-    args = parser.parse_args(argv)
-    try:
-        check_run_dirs(args.run_dirs)
-    except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
+    args = parse_run_dirs(parser, argv)
+    if args is None:
         return 2
     os.makedirs(args.out, exist_ok=True)
     runs = {}

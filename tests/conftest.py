@@ -1,6 +1,8 @@
 """Shared pytest setup: CPU only, a persistent compilation cache, and a GPU marker."""
 
 import os
+import subprocess
+import sys
 
 # Compile time dominates this CPU suite; XLA's backend optimisations roughly double it for tiny
 # shapes while buying nothing measurable. Users' own XLA_FLAGS win.
@@ -9,7 +11,8 @@ os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-_CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_CACHE = os.path.join(ROOT, ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
@@ -23,3 +26,22 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gpu" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def run_on_two_devices():
+    """Run `python ARGS...` in the repo root with two fake CPU devices (XLA_FLAGS must be set
+    before JAX starts, hence a subprocess); returns the CompletedProcess."""
+
+    def run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
+        env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+        return subprocess.run(
+            [sys.executable, *args],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+
+    return run

@@ -1,12 +1,6 @@
 """nightmare_jax.parallel.pmap on two fake CPU devices (a subprocess: XLA_FLAGS must be set before
 JAX starts). Plain jax.pmap segfaults there when zero-size and non-empty arrays share a call."""
 
-import os
-import subprocess
-import sys
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 SCRIPT = """
 import jax, jax.numpy as jnp, numpy as np
 from nightmare_jax import parallel
@@ -22,15 +16,7 @@ print("ok", jax.device_count())
 """
 
 
-def test_pmap_with_zero_size_leaves_on_two_devices():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    result = subprocess.run(
-        [sys.executable, "-c", SCRIPT],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+def test_pmap_with_zero_size_leaves_on_two_devices(run_on_two_devices):
+    result = run_on_two_devices(["-c", SCRIPT], timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "ok 2" in result.stdout

@@ -3,23 +3,11 @@ before JAX starts)."""
 
 import json
 import os
-import subprocess
-import sys
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_two_device_run_trains_and_logs(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+def test_two_device_run_trains_and_logs(tmp_path, run_on_two_devices):
     args = ["env=point_circle1", "preset=debug", "steps=1024", "video=false", f"logdir={tmp_path}"]
-    result = subprocess.run(
-        [sys.executable, "-m", "experiments.run", *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    result = run_on_two_devices(["-m", "experiments.run", *args], timeout=900)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "on 2 device(s)" in result.stderr
     records = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
