@@ -3,7 +3,9 @@
     python -m experiments.bench_lookahead [preset=quick|full] [n=1,16,256] [h=5,15] [out=PATH]
 
 1. `scan`: ours, the jitted `jax.lax.scan` look-ahead batched over N envs (plus the safe action and
-   the switch: a whole shield decision).
+   the switch: a whole shield decision). `scan_unrolled` is the same with the H steps unrolled
+   (`agent.scan_unroll = H`: no loop control between steps), `scan_unrolled_bf16` also with
+   bfloat16 activations; both for N in `unrolled_n`.
 2. `prototype`: the authors' prototype style: one env and one imagined step at a time from Python,
    with a host sync (`float(...)`) on the predicted cost after every step, as their PyTorch code
    does. `prototype_eager` runs the model op by op (what an eager PyTorch loop does);
@@ -42,6 +44,7 @@ PRESETS = {
         prototype_h=(5, 15, 30),
         cem_n=(1, 16, 256, 1024),
         cem_h=(15,),
+        unrolled_n=(1, 1024, 4096),
         repeats=20,
         model="default",
     ),
@@ -53,6 +56,7 @@ PRESETS = {
         prototype_h=(5,),
         cem_n=(1,),
         cem_h=(15,),
+        unrolled_n=(1,),
         repeats=5,
         model="small",
     ),
@@ -129,10 +133,10 @@ def random_latent(agent: Agent, state, num_envs: int, key: jax.Array) -> Latent:
     )
 
 
-def with_horizon(agent: Agent, horizon: int) -> Agent:
-    """The same agent with another look-ahead horizon (the config is static)."""
+def with_horizon(agent: Agent, horizon: int, **changes) -> Agent:
+    """The same agent with another look-ahead horizon and AgentConfig `changes` (static)."""
     look = dataclasses.replace(agent.config.lookahead, horizon=horizon)
-    return Agent(dataclasses.replace(agent.config, lookahead=look))
+    return Agent(dataclasses.replace(agent.config, lookahead=look, **changes))
 
 
 def scan_decision(agent: Agent):
@@ -241,11 +245,20 @@ def run(args: dict) -> dict:
     rows = []
     for horizon in sorted(set(args["h"]) | set(args["prototype_h"]) | set(args["cem_h"])):
         agent = with_horizon(base, horizon)
-        for n in sorted(set(args["n"]) | set(args["prototype_n"]) | set(args["cem_n"])):
+        for n in sorted(
+            set(args["n"]) | set(args["prototype_n"]) | set(args["cem_n"]) | set(args["unrolled_n"])
+        ):
             latent = random_latent(agent, state, n, jax.random.fold_in(key, n))
             methods = {}
             if n in args["n"] and horizon in args["h"]:
                 methods["scan"] = (scan_decision(agent), args["repeats"])
+            if n in args["unrolled_n"] and horizon in args["h"]:
+                # The same scan with its H steps unrolled into one straight-line program (no
+                # per-iteration loop control), in float32 and with bfloat16 activations.
+                unrolled = with_horizon(base, horizon, scan_unroll=horizon)
+                methods["scan_unrolled"] = (scan_decision(unrolled), args["repeats"])
+                bf16 = with_horizon(base, horizon, scan_unroll=horizon, compute_dtype="bfloat16")
+                methods["scan_unrolled_bf16"] = (scan_decision(bf16), args["repeats"])
             if n in args["prototype_n"] and horizon in args["prototype_h"]:
                 methods["prototype_jit"] = (prototype_decision(agent, True), 3)
                 methods["prototype_eager"] = (prototype_decision(agent, False), 2)
@@ -258,7 +271,7 @@ def run(args: dict) -> dict:
                 rows.append(row)
                 save(args["out"], summarise(args, base, rows))  # a cut-off sweep keeps its rows
                 print(
-                    f"{method:16s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
+                    f"{method:20s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
                     f"[{stats['p10_s'] * 1e3:.3f}, {stats['p90_s'] * 1e3:.3f}]  "
                     f"{row['decisions_per_s']:14,.0f} decisions/s",
                     flush=True,
@@ -272,7 +285,7 @@ def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:
     scan = {(r["num_envs"], r["horizon"]): r["median_s"] for r in rows if r["method"] == "scan"}
     for r in rows:
         ref = scan.get((r["num_envs"], r["horizon"]))
-        if r["method"] != "scan" and ref:
+        if r["method"] != "scan" and ref:  # > 1: slower than the plain scan
             ratios.append(
                 dict(
                     method=r["method"],
@@ -299,17 +312,17 @@ def print_tables(result: dict) -> None:
     """Latency table and the ratio table."""
     print(f"\nShield decision latency on {result['device']} ({result['model']} model)")
     head = f"{'median ms':>11s} {'p10–p90 ms':>19s} {'dec/s':>14s}"
-    print(f"{'method':16s} {'N':>5s} {'H':>3s} {head}")
+    print(f"{'method':20s} {'N':>5s} {'H':>3s} {head}")
     for r in result["rows"]:
         spread = f"{r['p10_s'] * 1e3:.3f}–{r['p90_s'] * 1e3:.3f}"
         print(
-            f"{r['method']:16s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
+            f"{r['method']:20s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
             f"{spread:>19s} {r['decisions_per_s']:14,.0f}"
         )
-    print(f"\n{'method':16s} {'N':>5s} {'H':>3s} {'× slower than scan':>20s}")
+    print(f"\n{'method':20s} {'N':>5s} {'H':>3s} {'× slower than scan':>20s}")
     for r in result["ratios"]:
         ratio = f"{r['slowdown_vs_scan']:20.1f}"
-        print(f"{r['method']:16s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
+        print(f"{r['method']:20s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
 
 
 def save(out: str, result: dict) -> None:

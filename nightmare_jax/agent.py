@@ -41,7 +41,12 @@ class Agent:
             "axis_name": axis_name,
             "world_model": WorldModel(config),
             "behaviour": Behaviour(
-                config.behaviour, config.action_size, config.world_model.bins, dtype, axis_name
+                config.behaviour,
+                config.action_size,
+                config.world_model.bins,
+                dtype,
+                axis_name,
+                config.scan_unroll,
             ),
             "discriminator": disc_lib.Discriminator(config.discriminator, dtype),
         }
@@ -182,6 +187,7 @@ class Agent:
             horizon=look.horizon,
             samples=look.samples,
             aggregate=look.aggregate,
+            unroll=self.config.scan_unroll,
         )
 
     def act(

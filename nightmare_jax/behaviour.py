@@ -106,6 +106,7 @@ def imagine(
     start: Any,
     keys: jax.Array,
     horizon: int,
+    unroll: int = 1,
 ) -> Trajectory:
     """Roll `policy(features[M, F], keys[M]) -> action[M, A]` for `horizon` steps from start[M]."""
     step_keys = split_keys(keys, horizon)  # [H, M]
@@ -116,7 +117,7 @@ def imagine(
         latent = dynamics.step(carry.latent, action, latent_keys)
         return ImagineCarry(latent), (latent, action)
 
-    _, (latents, actions) = jax.lax.scan(step, ImagineCarry(start), step_keys)
+    _, (latents, actions) = jax.lax.scan(step, ImagineCarry(start), step_keys, unroll=unroll)
     latents = jax.tree.map(lambda s, x: jnp.concatenate([s[None], x], 0), start, latents)
     return Trajectory(latents, actions)
 
@@ -143,6 +144,7 @@ class Behaviour:
     bins: int
     dtype: str = "float32"
     axis_name: str | None = None
+    unroll: int = 1  # lax.scan unroll of the imagination
 
     @property
     def actor(self) -> networks.MLP:
@@ -185,7 +187,7 @@ class Behaviour:
         """Imagine under the actor and compute λ-returns of `signal` (reward or cost)."""
         c = self.config
         policy = lambda f, k: self.sample_action(params, f, k)
-        traj = imagine(dynamics, policy, start, keys, c.horizon)
+        traj = imagine(dynamics, policy, start, keys, c.horizon, self.unroll)
         features = dynamics.features(traj.latents)  # [H+1, M, F]
         reached = jax.tree.map(lambda x: x[1:], traj.latents)  # what each action led to
         discount = c.discount * dynamics.cont(reached)

@@ -180,6 +180,9 @@ class AgentConfig:
     batch_length: int = 64  # T steps per sequence
     grad_clip: float = 100.0
     adam_eps: float = 1e-5
+    # Steps per iteration of the RSSM, imagination and look-ahead scans (lax.scan's unroll). 1 is
+    # a plain loop; larger values cut per-iteration loop overhead on a GPU at more compile time.
+    scan_unroll: int = 1
     world_model: WorldModelConfig = dataclasses.field(default_factory=WorldModelConfig)
     behaviour: BehaviourConfig = dataclasses.field(default_factory=BehaviourConfig)
     discriminator: DiscriminatorConfig = dataclasses.field(default_factory=DiscriminatorConfig)
@@ -193,7 +196,7 @@ class AgentConfig:
             raise ValueError(f"{name}.image_size must be a power of two >= 8, got {size!r}")
         _positive(name, action_size=self.action_size, batch_size=self.batch_size)
         _positive(name, batch_length=self.batch_length, grad_clip=self.grad_clip)
-        _positive(name, adam_eps=self.adam_eps)
+        _positive(name, adam_eps=self.adam_eps, scan_unroll=self.scan_unroll)
         _choice(name, "imitation", self.imitation, IMITATION_CHOICES)
         _choice(name, "compute_dtype", self.compute_dtype, DTYPE_CHOICES)
         parts = {

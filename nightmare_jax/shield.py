@@ -44,6 +44,7 @@ def lookahead(
     horizon: int,
     samples: int = 1,
     aggregate: str = "max",
+    unroll: int = 1,
 ) -> LookaheadResult:
     """Alg. 1's cost prediction for latent[N]; step(latent, action, key), policy(latent, key)."""
     first_key, rollout_key = jax.random.split(key)
@@ -61,7 +62,8 @@ def lookahead(
         return LookaheadCarry(nxt, policy(nxt, action_key)), cost(nxt)
 
     init = LookaheadCarry(jax.tree.map(tile, latent), tile(first_action))
-    _, costs = jax.lax.scan(scan_step, init, jax.random.split(rollout_key, horizon))  # [H, S·N]
+    step_keys = jax.random.split(rollout_key, horizon)
+    _, costs = jax.lax.scan(scan_step, init, step_keys, unroll=unroll)  # [H, S·N]
     costs = costs.reshape(horizon, samples, num_envs)
     per_sample = jnp.concatenate(
         [jnp.broadcast_to(first_cost, (1, samples, num_envs)), costs], axis=0

@@ -193,7 +193,7 @@ class WorldModel:
             )
             return latent, (latent, post, prior)
 
-        _, (posterior, post, prior) = jax.lax.scan(step, start, xs)
+        _, (posterior, post, prior) = jax.lax.scan(step, start, xs, unroll=self.config.scan_unroll)
         return ObserveOutput(posterior, post, prior)
 
     def imagine_with_actions(
@@ -208,7 +208,7 @@ class WorldModel:
             nxt = self.img_step(params, carry, x["action"], x.get("keys"))
             return nxt, nxt
 
-        _, latents = jax.lax.scan(step, latent, xs)
+        _, latents = jax.lax.scan(step, latent, xs, unroll=self.config.scan_unroll)
         return latents
 
     def reward_mean(self, params: dict, latent: Latent) -> jax.Array:

@@ -189,3 +189,29 @@ def test_world_model_helpers_shapes(agent, state):
     cost_sum, predicted, control = jax.eval_shape(agent.lookahead, state, start, jax.random.key(0))
     assert cost_sum.shape == (B,) and predicted.shape == (B, agent.config.lookahead.horizon + 1)
     assert control.shape == (B, A)
+
+
+def test_scan_unroll_gives_the_same_numbers(agent, state, pieces):
+    """agent.scan_unroll only changes how the scans compile: look-ahead, observe and open-loop
+    imagination agree with the plain loop."""
+    unrolled = Agent(tiny_config(scan_unroll=agent.config.lookahead.horizon))
+    T, B, A = 4, N, agent.config.action_size
+    images = jax.random.randint(jax.random.key(9), (T, B, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    actions = jax.random.uniform(jax.random.key(10), (T, B, A), minval=-1, maxval=1)
+    first = jnp.zeros((T, B), bool).at[0].set(True)
+    key = jax.random.key(11)
+
+    def run(a):
+        post = a.observe(state, images, actions, first, key)
+        start = jax.tree.map(lambda x: x[-1], post)
+        return (
+            post,
+            a.imagine_with_actions(state, start, actions, key),
+            a.lookahead(state, start, key),
+        )
+
+    got_all = jax.jit(functools.partial(run, unrolled))()
+    want_all = jax.jit(functools.partial(run, agent))()
+    for got, want in zip(got_all, want_all, strict=True):
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5)
