@@ -68,20 +68,32 @@ def test_resume_false_refuses_existing_run(cli_run):
     assert _records(run_dir) == before
 
 
-def test_resume_is_exact(tmp_path):
-    import orbax.checkpoint as ocp
+@pytest.fixture(scope="module")
+def resume_runs(tmp_path_factory):
+    """(straight, resumed): 2048 env steps in one go, and 1024 then resumed to 2048 (in-process,
+    sharing one traced Run)."""
+    from experiments import config, train
 
-    from experiments import checkpoint, config, train
+    root = tmp_path_factory.mktemp("resume")
 
     def run(steps, logdir):
         cfg = config.compose([*DEBUG, f"steps={steps}", f"logdir={logdir}", "video=false"])
         train.train(cfg)
 
-    straight, resumed = str(tmp_path / "straight"), str(tmp_path / "resumed")
+    straight, resumed = str(root / "straight"), str(root / "resumed")
     run(2048, straight)
     run(1024, resumed)
     assert max(r["step"] for r in _records(resumed)) == 1024
     run(2048, resumed)
+    return straight, resumed
+
+
+def test_resume_is_exact(resume_runs):
+    import orbax.checkpoint as ocp
+
+    from experiments import checkpoint
+
+    straight, resumed = resume_runs
 
     def strip(records):
         return [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in records]
@@ -107,19 +119,11 @@ def _leaves(tree):
     return [np.asarray(tree, np.float64)]
 
 
-def test_diagnose_reports_heads_and_actor(cli_run, tmp_path):
-    run_dir, _ = cli_run
-    out = tmp_path / "diagnosis.json"
-    result = subprocess.run(
-        [sys.executable, "-m", "experiments.diagnose", run_dir, "--batches", "2", "--horizon", "3"]
-        + ["--out", str(out)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    report = json.load(open(out))
+def test_diagnose_reports_heads_and_actor(resume_runs):
+    from experiments import diagnose
+
+    # In-process on the resume test's run: the traced Run is reused (only host keys differ).
+    report = diagnose.diagnose(resume_runs[0], batches=2, horizon=3)
     assert report["env_step"] == 2048 and report["samples"] > 0
     for head in ("posterior_reward", "open_loop_reward", "posterior_cost", "open_loop_cost"):
         assert -1.0 <= report[head]["corr"] <= 1.0 and np.isfinite(report[head]["mae"]), head

@@ -18,8 +18,9 @@ agent:
     unimix: 0.01
     units: 64
     layers: 2
-    bins: 63
+    bins: 255
     reward_scale: 1.0
+    reward_multiplier: 10.0
     cost_scale: 1.0
     kl_dyn: 0.5
     kl_rep: 0.1
@@ -31,13 +32,14 @@ agent:
     horizon: 8
     discount: 0.99
     return_lambda: 0.95
-    entropy: 0.0003
+    entropy: 0.003
     actor_lr: 0.00015
     critic_lr: 0.0002
     slow_critic_rate: 0.02
     return_norm_decay: 0.99
     return_norm_low: 5.0
     return_norm_high: 95.0
+    return_norm_floor: 1.0
     min_std: 0.1
     max_std: 1.0
     imitation_scale: 1.0
@@ -59,7 +61,7 @@ agent:
     aggregate: max
 steps: 24000
 seed: 0
-logdir: /work/main/runs/cpu_small/shield
+logdir: /work/main/runs/cpu3/shield
 resume: true
 force: false
 policy: shield
