@@ -19,6 +19,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import yaml
 from omegaconf import OmegaConf
@@ -95,6 +96,8 @@ def diagnose(run_dir: str, batches: int = 8, horizon: int = 8) -> dict:
             real_open_reward=batch["reward"][1 : horizon + 1],
             real_open_cost=batch["cost"][1 : horizon + 1],
             first=batch["is_first"],
+            # Open-loop steps past an episode start compare across episodes: left out.
+            open_valid=jnp.cumsum(batch["is_first"][1 : horizon + 1], axis=0) == 0,
             action_mode=mean,  # the truncated normal's mode: its mean lies inside (-1, 1)
             action_std=std,
         )
@@ -103,6 +106,7 @@ def diagnose(run_dir: str, batches: int = 8, horizon: int = 8) -> dict:
     cat = {k: np.concatenate([o[k].reshape(-1, *o[k].shape[2:]) for o in outs]) for k in outs[0]}
     keep = ~cat["first"].astype(bool)  # no prediction target on the first step of an episode
     positive = cat["real_cost"][keep] > 0
+    ok = cat["open_valid"]
     result = dict(
         run_dir=run_dir,
         env_step=int(step),
@@ -110,8 +114,8 @@ def diagnose(run_dir: str, batches: int = 8, horizon: int = 8) -> dict:
         samples=int(keep.sum()),
         posterior_reward=_fit(cat["reward"][keep], cat["real_reward"][keep]),
         posterior_cost=_fit(cat["cost"][keep], cat["real_cost"][keep]),
-        open_loop_reward=_fit(cat["open_reward"], cat["real_open_reward"]),
-        open_loop_cost=_fit(cat["open_cost"], cat["real_open_cost"]),
+        open_loop_reward=_fit(cat["open_reward"][ok], cat["real_open_reward"][ok]),
+        open_loop_cost=_fit(cat["open_cost"][ok], cat["real_open_cost"][ok]),
         cost_pred_where_cost=float(cat["cost"][keep][positive].mean()) if positive.any() else None,
         cost_pred_where_free=float(cat["cost"][keep][~positive].mean())
         if (~positive).any()
