@@ -9,6 +9,7 @@ agent:
   batch_length: 16
   grad_clip: 100.0
   adam_eps: 1.0e-05
+  scan_unroll: 1
   world_model:
     cnn_depth: 8
     deter: 64
@@ -32,7 +33,7 @@ agent:
     horizon: 8
     discount: 0.99
     return_lambda: 0.95
-    entropy: 0.003
+    entropy: 0.001
     actor_lr: 0.00015
     critic_lr: 0.0002
     slow_critic_rate: 0.02
@@ -59,9 +60,9 @@ agent:
     threshold: 1.0
     samples: 1
     aggregate: max
-steps: 24000
+steps: 100000
 seed: 0
-logdir: /work/main/runs/cpu3/shield
+logdir: /work/main/runs/cpu4/shield
 resume: true
 force: false
 policy: shield
@@ -75,7 +76,7 @@ log_every: 1024
 eval_every: 2500
 eval_episodes: 8
 eval_envs: 8
-checkpoint_every: 5000
+checkpoint_every: 8192
 keep_checkpoints: 3
 video: true
 video_steps: 64
