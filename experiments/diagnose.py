@@ -62,6 +62,13 @@ def load(run_dir: str):
     return cfg, run, state, step
 
 
+def save_report(result: dict, out: str) -> str:
+    """Write a diagnostic's JSON report to `out`; returns the path."""
+    with open(out, "w") as f:
+        json.dump(result, f, indent=1)
+    return out
+
+
 def diagnose(run_dir: str, batches: int = 8, horizon: int = 8) -> dict:
     """The diagnosis of one run directory (see the module docstring)."""
     cfg, run, state, step = load(run_dir)
@@ -151,10 +158,7 @@ def main(argv: list[str] | None = None) -> None:
         f"control actor: |mode| {result['actor_abs_action']:.3f}, std {result['actor_std']:.3f}, "
         f"at ±1 {100 * result['actor_at_bound']:.0f} %"
     )
-    out = args.out or os.path.join(args.run_dir, "diagnosis.json")
-    with open(out, "w") as f:
-        json.dump(result, f, indent=1)
-    print(f"saved {out}")
+    print(f"saved {save_report(result, args.out or os.path.join(args.run_dir, 'diagnosis.json'))}")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import time
 
@@ -23,7 +22,7 @@ import jax
 
 from experiments import evaluate as evaluate_lib
 from experiments import replay as replay_lib
-from experiments.diagnose import load
+from experiments.diagnose import load, save_report
 from nightmare_jax import Agent
 
 
@@ -33,8 +32,9 @@ def probe(run_dir: str, updates: int, every: int, overrides: dict) -> dict:
     behaviour = dataclasses.replace(run.agent.config.behaviour, **overrides)
     agent = Agent(dataclasses.replace(run.agent.config, behaviour=behaviour))
     cfg = dataclasses.replace(cfg, policy="control")
-    # Evaluate the control actor alone (shield off), whatever policy the run trained with.
-    run.eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "control", cfg.episode_steps)
+    # Evaluate the control actor alone (shield off), whatever policy the run trained with. The Run
+    # is shared (build_run caches it), so its own eval function is left as it is.
+    eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "control", cfg.episode_steps)
     one = jax.tree.map(lambda x: x[0], state)
     agent_state = one.agent_state
     length = cfg.agent.batch_length
@@ -50,7 +50,7 @@ def probe(run_dir: str, updates: int, every: int, overrides: dict) -> dict:
 
     def evaluate(agent_state):
         full = jax.tree.map(lambda x: x[None], agent_state)
-        metrics, _ = run.evaluate(cfg, state.replace(agent_state=full), step)
+        metrics, _ = run.evaluate(cfg, state.replace(agent_state=full), step, eval_fn)
         return {k: float(v) for k, v in metrics.items() if k in ("eval/return", "eval/cost")}
 
     rows = [{"updates": 0, **evaluate(agent_state)}]
@@ -87,9 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         key, _, value = item.partition("=")
         overrides[key] = float(value)
     result = probe(args.run_dir, args.updates, args.every, overrides)
-    out = args.out or os.path.join(args.run_dir, "probe_actor.json")
-    with open(out, "w") as f:
-        json.dump(result, f, indent=1)
+    out = save_report(result, args.out or os.path.join(args.run_dir, "probe_actor.json"))
     print(f"saved {out}; eval returns: {[round(r['eval/return'], 2) for r in result['rows']]}")
 
 

@@ -151,17 +151,20 @@ class Run:
         # sharding, and a mismatch makes the epoch function compile a second time.
         return parallel.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
 
-    def evaluate(self, cfg: config_lib.RunConfig, state: loop_lib.LoopState, step: int):
+    def evaluate(
+        self, cfg: config_lib.RunConfig, state: loop_lib.LoopState, step: int, eval_fn=None
+    ):
         """(eval metrics, first round's EvalStep on host) at env step `step`, device 0's agent.
 
         The keys depend only on the seed and the step, so evaluating never changes training.
+        `eval_fn` (default: the run's own) lets a diagnostic evaluate in another mode.
         """
+        eval_fn = eval_fn or self.eval_fn
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
         base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1_000_003), step)
         rounds = -(-cfg.eval_episodes // cfg.eval_envs)
         outputs = [
-            jax.device_get(self.eval_fn(agent_state, jax.random.fold_in(base, i)))
-            for i in range(rounds)
+            jax.device_get(eval_fn(agent_state, jax.random.fold_in(base, i))) for i in range(rounds)
         ]
         metrics = evaluate_lib.summarise(
             outputs,

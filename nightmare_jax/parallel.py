@@ -22,10 +22,12 @@ def _is_empty(x: Any) -> bool:
     return hasattr(x, "shape") and np.prod(x.shape, dtype=np.int64) == 0
 
 
-def _split(tree: Any):
-    """(non-empty leaves, (treedef, {index: (per-device shape, dtype)}))."""
+def _split(tree: Any, device_axis: bool = True):
+    """(non-empty leaves, (treedef, {index: (per-device shape, dtype)})); `device_axis`: the
+    leaves carry a leading device axis (outside the mapped function) that the shape leaves out."""
     leaves, treedef = jax.tree.flatten(tree)
-    empty = {i: (tuple(x.shape[1:]), x.dtype) for i, x in enumerate(leaves) if _is_empty(x)}
+    skip = 1 if device_axis else 0
+    empty = {i: (tuple(x.shape[skip:]), x.dtype) for i, x in enumerate(leaves) if _is_empty(x)}
     full = [x for i, x in enumerate(leaves) if i not in empty]
     return full, (treedef, tuple(sorted(empty.items())))
 
@@ -55,7 +57,7 @@ def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = (
                 inner_args = [
                     _join(f, lay, jnp.zeros) for f, lay in zip(full_args, layouts, strict=True)
                 ]
-                out_full, layout = _split_per_device(fn(*inner_args))
+                out_full, layout = _split(fn(*inner_args), device_axis=False)
                 out_layout[:] = [layout]
                 return out_full
 
@@ -66,11 +68,3 @@ def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = (
         return _join(out_full, out_layout[0], lambda s, d: np.zeros((num_devices,) + s, d))
 
     return call
-
-
-def _split_per_device(tree: Any):
-    """`_split` for values inside the mapped function (no device axis yet)."""
-    leaves, treedef = jax.tree.flatten(tree)
-    empty = {i: (tuple(x.shape), x.dtype) for i, x in enumerate(leaves) if _is_empty(x)}
-    full = [x for i, x in enumerate(leaves) if i not in empty]
-    return full, (treedef, tuple(sorted(empty.items())))
