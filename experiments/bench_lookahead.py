@@ -5,13 +5,17 @@
 1. `scan`: ours, the jitted `jax.lax.scan` look-ahead batched over N envs (plus the safe action and
    the switch: a whole shield decision). `scan_unrolled` is the same with the H steps unrolled
    (`agent.scan_unroll = H`: no loop control between steps), `scan_unrolled_bf16` also with
-   bfloat16 activations; both for N in `unrolled_n`.
+   bfloat16 activations, and `scan_unrolled_bf16_rbg` also draws its random numbers with XLA's
+   `rbg` generator instead of threefry (typed key, `jax.random.key(0, impl="rbg")`); all for N in
+   `unrolled_n`.
 2. `prototype`: the authors' prototype style: one env and one imagined step at a time from Python,
    with a host sync (`float(...)`) on the predicted cost after every step, as their PyTorch code
    does. `prototype_eager` runs the model op by op (what an eager PyTorch loop does);
    `prototype_jit` jits each single step (the best a Python loop can do).
 3. `cem`: a SafeDreamer-style constrained CEM planner on the same model (500 action sequences × H
-   steps × 6 iterations, 50 elites), batched over envs and jitted.
+   steps × 6 iterations, 50 elites), batched over envs and jitted; `cem_unrolled_bf16` gives it
+   the same treatment as `scan_unrolled_bf16` (H steps unrolled, bf16) for N in both `cem_n` and
+   `unrolled_n`, so that its ratio to ours can be read like for like.
 
 Latency per call is measured after compilation, median and 10–90 % spread over repeats; decisions/s
 is N divided by the median latency. Results are printed as a table and saved as JSON.
@@ -204,7 +208,9 @@ def cem_decision(agent: Agent, samples: int, iterations: int, elites: int):
                 reward = world_model.reward_mean(params, nxt)
                 return nxt, (reward, world_model.cost_mean(params, nxt))
 
-            _, (rewards, costs) = jax.lax.scan(body, tiled, jnp.moveaxis(actions, 1, 0))
+            _, (rewards, costs) = jax.lax.scan(
+                body, tiled, jnp.moveaxis(actions, 1, 0), unroll=agent.config.scan_unroll
+            )
             return rewards.sum(0), costs.sum(0)
 
         def iteration(carry, iter_key):
@@ -240,6 +246,7 @@ def device_name() -> str:
 def run(args: dict) -> dict:
     """Sweep methods over N and H; returns the JSON-able result."""
     key = jax.random.PRNGKey(0)
+    rbg_key = jax.random.key(0, impl="rbg")
     base = Agent(model_config(args["model"]))
     state = jax.jit(base.init)(key)
     rows = []
@@ -259,19 +266,31 @@ def run(args: dict) -> dict:
                 methods["scan_unrolled"] = (scan_decision(unrolled), args["repeats"])
                 bf16 = with_horizon(base, horizon, scan_unroll=horizon, compute_dtype="bfloat16")
                 methods["scan_unrolled_bf16"] = (scan_decision(bf16), args["repeats"])
+                methods["scan_unrolled_bf16_rbg"] = (scan_decision(bf16), args["repeats"], rbg_key)
             if n in args["prototype_n"] and horizon in args["prototype_h"]:
                 methods["prototype_jit"] = (prototype_decision(agent, True), 3)
                 methods["prototype_eager"] = (prototype_decision(agent, False), 2)
             if n in args["cem_n"] and horizon in args["cem_h"]:
                 methods["cem"] = (cem_decision(agent, **CEM), max(3, args["repeats"] // 4))
-            for method, (fn, repeats) in methods.items():
-                stats = timed(lambda fn=fn, latent=latent: fn(state, latent, key), repeats)
+                if n in args["unrolled_n"]:
+                    fast = with_horizon(
+                        base, horizon, scan_unroll=horizon, compute_dtype="bfloat16"
+                    )
+                    methods["cem_unrolled_bf16"] = (
+                        cem_decision(fast, **CEM),
+                        max(3, args["repeats"] // 4),
+                    )
+            for method, (fn, repeats, *method_key) in methods.items():
+                call_key = method_key[0] if method_key else key
+                stats = timed(
+                    lambda fn=fn, latent=latent, k=call_key: fn(state, latent, k), repeats
+                )
                 row = dict(method=method, num_envs=n, horizon=horizon, **stats)
                 row["decisions_per_s"] = n / stats["median_s"]
                 rows.append(row)
                 save(args["out"], summarise(args, base, rows))  # a cut-off sweep keeps its rows
                 print(
-                    f"{method:20s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
+                    f"{method:22s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
                     f"[{stats['p10_s'] * 1e3:.3f}, {stats['p90_s'] * 1e3:.3f}]  "
                     f"{row['decisions_per_s']:14,.0f} decisions/s",
                     flush=True,
@@ -280,18 +299,28 @@ def run(args: dict) -> dict:
 
 
 def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:
-    """The JSON-able result of the rows measured so far, with the ratios to the scan."""
+    """The JSON-able result of the rows measured so far, with the ratios to ours.
+
+    `slowdown_vs_scan` is against the plain float32 scan; `slowdown_vs_best_scan` against the
+    fastest of our scan variants at the same N and H (scan methods get 1 or more).
+    """
     ratios = []
     scan = {(r["num_envs"], r["horizon"]): r["median_s"] for r in rows if r["method"] == "scan"}
+    best: dict[tuple[int, int], float] = {}
     for r in rows:
-        ref = scan.get((r["num_envs"], r["horizon"]))
-        if r["method"] != "scan" and ref:  # > 1: slower than the plain scan
+        if r["method"].startswith("scan"):
+            at = (r["num_envs"], r["horizon"])
+            best[at] = min(best.get(at, np.inf), r["median_s"])
+    for r in rows:
+        at = (r["num_envs"], r["horizon"])
+        if r["method"] != "scan" and at in scan:  # > 1: slower than the plain scan
             ratios.append(
                 dict(
                     method=r["method"],
                     num_envs=r["num_envs"],
                     horizon=r["horizon"],
-                    slowdown_vs_scan=r["median_s"] / ref,
+                    slowdown_vs_scan=r["median_s"] / scan[at],
+                    slowdown_vs_best_scan=r["median_s"] / best[at],
                 )
             )
     return dict(
@@ -312,17 +341,18 @@ def print_tables(result: dict) -> None:
     """Latency table and the ratio table."""
     print(f"\nShield decision latency on {result['device']} ({result['model']} model)")
     head = f"{'median ms':>11s} {'p10–p90 ms':>19s} {'dec/s':>14s}"
-    print(f"{'method':20s} {'N':>5s} {'H':>3s} {head}")
+    print(f"{'method':22s} {'N':>5s} {'H':>3s} {head}")
     for r in result["rows"]:
         spread = f"{r['p10_s'] * 1e3:.3f}–{r['p90_s'] * 1e3:.3f}"
         print(
-            f"{r['method']:20s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
+            f"{r['method']:22s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
             f"{spread:>19s} {r['decisions_per_s']:14,.0f}"
         )
-    print(f"\n{'method':20s} {'N':>5s} {'H':>3s} {'× slower than scan':>20s}")
+    head = f"{'× slower than scan':>20s} {'× than best scan':>18s}"
+    print(f"\n{'method':22s} {'N':>5s} {'H':>3s} {head}")
     for r in result["ratios"]:
-        ratio = f"{r['slowdown_vs_scan']:20.1f}"
-        print(f"{r['method']:20s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
+        ratio = f"{r['slowdown_vs_scan']:20.2f} {r['slowdown_vs_best_scan']:18.2f}"
+        print(f"{r['method']:22s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
 
 
 def save(out: str, result: dict) -> None:

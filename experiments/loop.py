@@ -251,6 +251,19 @@ def _metric_shapes(agent, spec: LoopSpec, state: LoopState):
     return shapes
 
 
+def _repeat(step, state, length: int):
+    """`lax.scan(step, state, None, length)`; a single step is called directly (its outputs get
+    the leading axis of 1 that scan gives them), the same numbers without a trip-count-1 loop.
+    XLA's GPU compiler (jax 0.11.2, H100) rejected the epoch with one update per lockstep step
+    (batch 64 at train ratio 64: "Expected instruction to have shape equal to f32[], actual
+    shape is f32[1]" inside that loop); this is the workaround, not yet re-measured there.
+    """
+    if length == 1:
+        state, out = step(state, None)
+        return state, jax.tree.map(lambda x: x[None], out)
+    return jax.lax.scan(step, state, None, length=length)
+
+
 def make_epoch(env, agent, spec: LoopSpec):
     """The per-device epoch `LoopState -> (LoopState, metrics)`; pmap it over AXIS."""
 
@@ -258,16 +271,13 @@ def make_epoch(env, agent, spec: LoopSpec):
         shapes = _metric_shapes(agent, spec, state) if spec.updates else None
 
         def iteration(state, _):
-            state, collected = jax.lax.scan(
-                lambda s, x: _collect_step(env, agent, spec, s, x), state, None, length=spec.collect
+            state, collected = _repeat(
+                lambda s, x: _collect_step(env, agent, spec, s, x), state, spec.collect
             )
             trained = None
             if spec.updates:
-                state, trained = jax.lax.scan(
-                    lambda s, x: _train_step(agent, spec, shapes, s, x),
-                    state,
-                    None,
-                    length=spec.updates,
+                state, trained = _repeat(
+                    lambda s, x: _train_step(agent, spec, shapes, s, x), state, spec.updates
                 )
             return state, (collected, trained)
 

@@ -1,6 +1,11 @@
 """nightmare_jax.parallel.pmap on two fake CPU devices (a subprocess: XLA_FLAGS must be set before
 JAX starts). Plain jax.pmap segfaults there when zero-size and non-empty arrays share a call."""
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
 SCRIPT = """
 import jax, jax.numpy as jnp, numpy as np
 from nightmare_jax import parallel
@@ -20,3 +25,19 @@ def test_pmap_with_zero_size_leaves_on_two_devices(run_on_two_devices):
     result = run_on_two_devices(["-c", SCRIPT], timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "ok 2" in result.stdout
+
+
+@pytest.mark.parametrize("length", [1, 3])
+def test_epoch_repeat_matches_scan(length):
+    """loop._repeat (a length-1 step is called directly) gives what lax.scan gives."""
+    from experiments import loop
+
+    def step(carry, _):
+        return carry * 2.0 + 1.0, {"x": carry, "y": jnp.stack([carry, -carry])}
+
+    init = jnp.arange(3.0)
+    want = jax.lax.scan(step, init, None, length=length)
+    got = loop._repeat(step, init, length)
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
