@@ -58,6 +58,10 @@ class Checkpointer:
         """The env step of the newest complete checkpoint, or None."""
         return self.manager.latest_step()
 
+    def all_steps(self) -> list[int]:
+        """Every env step with a checkpoint, ascending."""
+        return sorted(self.manager.all_steps())
+
     def save(self, step: int, state, meta: dict) -> None:
         """Write `state` (any pytree) and `meta` (JSON-able) at `step`, and wait until on disk."""
         args = ocp.args.Composite(

@@ -45,17 +45,24 @@ def _fit(pred: np.ndarray, real: np.ndarray) -> dict:
     )
 
 
-def load(run_dir: str):
-    """(cfg, Run, restored LoopState, env step) of a run directory's latest checkpoint."""
+def load(run_dir: str, step: int | None = None):
+    """(cfg, Run, restored LoopState, env step) of a run directory's checkpoint (default latest)."""
     path = os.path.join(run_dir, train_lib.CONFIG_FILE)
     if not os.path.exists(path):
         raise SystemExit(f"diagnose: {run_dir} has no {train_lib.CONFIG_FILE}: not a run directory")
     with open(path) as f:
         cfg = config_lib.from_dictconfig(OmegaConf.create(yaml.safe_load(f)), logdir=run_dir)
     checkpointer = checkpoint_lib.Checkpointer(os.path.join(run_dir, "checkpoints"), 1)
-    step = checkpointer.latest_step()
-    if step is None:
-        raise SystemExit(f"diagnose: {run_dir}/checkpoints has no checkpoint to load")
+    steps = checkpointer.all_steps()
+    problem = None
+    if not steps:
+        problem = f"diagnose: {run_dir}/checkpoints has no checkpoint to load"
+    elif step is not None and step not in steps:
+        problem = f"diagnose: {run_dir}/checkpoints has no step {step}; it has {steps}"
+    if problem:
+        checkpointer.close()
+        raise SystemExit(problem)
+    step = max(steps) if step is None else step
     run = train_lib.build_run(cfg)
     state, _ = checkpointer.restore(step, run.init_state(cfg.seed))
     checkpointer.close()

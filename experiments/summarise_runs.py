@@ -114,23 +114,47 @@ def summarise_run(run_dir: str) -> dict:
     }
 
 
+COMPARED_COSTS = ("last10_eval_cost", "train_cost_total", "train_cost_rate")
+
+
 def compare(runs: dict[str, dict]) -> dict:
-    """The issue's two claims, where the runs needed for them are present."""
-    by_policy = {s["policy"]: s for s in runs.values()}
-    out = {}
-    shield, control, rand = (by_policy.get(p) for p in ("shield", "control", "random"))
-    if shield and rand and None not in (shield["last10_eval_return"], rand["last10_eval_return"]):
-        out["shield_minus_random_return_last10"] = (
-            shield["last10_eval_return"] - rand["last10_eval_return"]
-        )
+    """The issue's two claims, where the runs needed for them are present.
+
+    With several seeds of a policy the top-level figures compare the means over its seeds;
+    `per_seed` pairs the full agent and the shield-off run of the same seed (they take identical
+    steps until the shield first acts), and `seeds` lists which seeds each policy has.
+    """
+    groups: dict[str, list[dict]] = {}
+    for summary in runs.values():
+        groups.setdefault(summary["policy"], []).append(summary)
+
+    def mean(policy: str, key: str) -> float | None:
+        return _mean([s[key] for s in groups.get(policy, [])])
+
+    out: dict = {"seeds": {p: sorted(s["seed"] for s in g) for p, g in groups.items()}}
+    shield_return = mean("shield", "last10_eval_return")
+    random_return = mean("random", "last10_eval_return")
+    if shield_return is not None and random_return is not None:
+        out["shield_minus_random_return_last10"] = shield_return - random_return
         # The random policy does not change, so every eval of it estimates the same baseline.
-        out["shield_last10_minus_random_all_evals_return"] = (
-            shield["last10_eval_return"] - rand["mean_eval_return_all"]
+        out["shield_last10_minus_random_all_evals_return"] = shield_return - mean(
+            "random", "mean_eval_return_all"
         )
-    if shield and control:
-        for key in ("last10_eval_cost", "train_cost_total", "train_cost_rate"):
-            if None not in (shield[key], control[key]):
-                out[f"shield_minus_control_{key}"] = shield[key] - control[key]
+    if groups.get("shield") and groups.get("control"):
+        for key in COMPARED_COSTS:
+            shield_value, control_value = mean("shield", key), mean("control", key)
+            if None not in (shield_value, control_value):
+                out[f"shield_minus_control_{key}"] = shield_value - control_value
+        by_seed = {p: {s["seed"]: s for s in groups[p]} for p in ("shield", "control")}
+        per_seed = {}
+        for seed in sorted(set(by_seed["shield"]) & set(by_seed["control"])):
+            shield, control = by_seed["shield"][seed], by_seed["control"][seed]
+            per_seed[str(seed)] = {
+                f"shield_minus_control_{key}": shield[key] - control[key]
+                for key in COMPARED_COSTS + ("last10_eval_return",)
+                if None not in (shield[key], control[key])
+            }
+        out["per_seed"] = per_seed
     return out
 
 
@@ -138,29 +162,38 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     """Eval return, eval cost (budget line) and cumulative training cost vs env steps."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax_return, ax_cost, ax_train = axes
-    for index, run_dir in enumerate(run_dirs):
+    configs = [_config(run_dir) for run_dir in run_dirs]
+    seeds_per_policy: dict[str, set] = {}
+    for cfg, run_dir in zip(configs, run_dirs, strict=True):
+        seeds_per_policy.setdefault(cfg.get("policy", _name(run_dir)), set()).add(cfg.get("seed"))
+    for index, (run_dir, cfg) in enumerate(zip(run_dirs, configs, strict=True)):
         records = read_metrics(run_dir)
         name = _name(run_dir)
-        policy = _config(run_dir).get("policy", name)
+        policy = cfg.get("policy", name)
         label = LABELS.get(policy, name)
+        seeds = sorted(seeds_per_policy[policy], key=str)
+        if len(seeds) > 1:  # seeds of one policy share its colour, one line style each
+            label = f"{label}, seed {cfg.get('seed')}"
+        style = ("-", "--", ":", "-.")[seeds.index(cfg.get("seed")) % 4]
         color = {"shield": "C0", "control": "C3", "random": "C7"}.get(policy, f"C{index % 10}")
+        line = dict(color=color, linestyle=style, label=label)
         for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
             steps, values = _series(records, key)
             if steps:
-                ax.plot(steps, values, color=color, marker="o", markersize=4, label=label)
+                ax.plot(steps, values, marker="o", markersize=4, **line)
             std_steps, std = _series(records, key + "_std")
-            if std_steps and len(std_steps) == len(steps):
+            if std_steps and len(std_steps) == len(steps) and len(seeds) == 1:
                 low = np.asarray(values) - np.asarray(std)
                 high = np.asarray(values) + np.asarray(std)
                 ax.fill_between(steps, low, high, color=color, alpha=0.12, linewidth=0)
         steps, rate = _series(records, "train/cost_rate")
         if steps:
-            ax_train.plot(steps, np.asarray(rate) * np.asarray(steps), color=color, label=label)
+            ax_train.plot(steps, np.asarray(rate) * np.asarray(steps), **line)
     ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
     ax_return.set(title="eval episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="eval episodic cost", xlabel="env steps", ylabel="cost per 500-step episode")
     ax_train.set(title="cumulative training cost (all envs)", xlabel="env steps", ylabel="cost")
-    title = "point_circle1, preset=small on CPU: eval mean ± std over eval episodes"
+    title = "point_circle1, preset=small on CPU: eval mean (± std over eval episodes, one seed)"
     return finish_figure(fig, axes, title, out)
 
 

@@ -139,3 +139,18 @@ def test_diagnose_names_a_missing_run_dir(tmp_path):
         timeout=120,
     )
     assert result.returncode != 0 and "not a run directory" in result.stderr
+
+
+def test_compare_modes_pairs_the_three_policies(resume_runs):
+    from experiments import compare_modes
+
+    # In-process on the resume test's run (a shield run): its own eval function is reused.
+    report = compare_modes.compare(resume_runs[0], episodes=2)
+    assert report["env_step"] == 2048 and set(report["modes"]) == set(compare_modes.MODES)
+    modes = report["modes"]
+    assert modes["control"]["eval/safe_frac"] == 0.0 and modes["safe"]["eval/safe_frac"] == 1.0
+    assert 0.0 <= modes["shield"]["eval/safe_frac"] <= 1.0
+    for row in modes.values():
+        assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
+    with pytest.raises(SystemExit, match="has no step 7"):
+        compare_modes.compare(resume_runs[0], episodes=2, step=7)

@@ -1,0 +1,46 @@
+"""summarise_runs on synthetic run directories: per-run figures, paired and mean comparisons."""
+
+import json
+
+import pytest
+import yaml
+
+from experiments import summarise_runs
+
+
+def _run(root, name, policy, seed, evals, cost_rate):
+    """A run directory with config.yaml and metrics.jsonl: evals [(step, return, cost)]."""
+    path = root / name
+    path.mkdir()
+    (path / "config.yaml").write_text(
+        yaml.safe_dump({"policy": policy, "seed": seed, "steps": 1000, "env": {"name": "p"}})
+    )
+    lines = [{"step": 1000, "train/cost_rate": cost_rate, "train/updates": 10.0}]
+    lines += [{"step": s, "eval/return": r, "eval/cost": c} for s, r, c in evals]
+    (path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    return str(path)
+
+
+def test_seed_paired_and_mean_comparisons(tmp_path):
+    dirs = [
+        _run(tmp_path, "shield", "shield", 0, [(500, 1.0, 50.0), (950, 10.0, 4.0)], 0.02),
+        _run(tmp_path, "shield_seed1", "shield", 1, [(500, 2.0, 60.0), (1000, 6.0, 2.0)], 0.04),
+        _run(tmp_path, "control", "control", 0, [(500, 1.0, 50.0), (1000, 8.0, 20.0)], 0.05),
+        _run(tmp_path, "random", "random", 0, [(500, 0.5, 10.0), (1000, 0.0, 12.0)], 0.07),
+    ]
+    out = tmp_path / "results"
+    assert summarise_runs.main([*dirs, "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    runs, comparison = summary["runs"], summary["comparison"]
+    assert runs["shield"]["last10_eval_return"] == 10.0  # only evals at >= 90 % of the steps
+    assert runs["shield"]["train_cost_total"] == pytest.approx(20.0)
+    assert comparison["seeds"] == {"shield": [0, 1], "control": [0], "random": [0]}
+    # Means over the shield seeds: return (10 + 6) / 2, cost (4 + 2) / 2.
+    assert comparison["shield_minus_random_return_last10"] == pytest.approx(8.0 - 0.0)
+    assert comparison["shield_minus_control_last10_eval_cost"] == pytest.approx(3.0 - 20.0)
+    per_seed = comparison["per_seed"]
+    assert set(per_seed) == {"0"}
+    assert per_seed["0"]["shield_minus_control_last10_eval_cost"] == pytest.approx(4.0 - 20.0)
+    assert per_seed["0"]["shield_minus_control_train_cost_total"] == pytest.approx(20.0 - 50.0)
+    assert (out / "curves.png").stat().st_size > 10_000
+    assert (out / "shield_seed1" / "metrics.jsonl").is_file()
