@@ -252,6 +252,11 @@ def run(args: dict) -> dict:
     rows = []
     for horizon in sorted(set(args["h"]) | set(args["prototype_h"]) | set(args["cem_h"])):
         agent = with_horizon(base, horizon)
+        # The same model with its H steps unrolled into one straight-line program (no
+        # per-iteration loop control), in float32 and with bfloat16 activations.
+        unrolled = with_horizon(base, horizon, scan_unroll=horizon)
+        bf16 = with_horizon(base, horizon, scan_unroll=horizon, compute_dtype="bfloat16")
+        cem_repeats = max(3, args["repeats"] // 4)
         for n in sorted(
             set(args["n"]) | set(args["prototype_n"]) | set(args["cem_n"]) | set(args["unrolled_n"])
         ):
@@ -260,26 +265,17 @@ def run(args: dict) -> dict:
             if n in args["n"] and horizon in args["h"]:
                 methods["scan"] = (scan_decision(agent), args["repeats"])
             if n in args["unrolled_n"] and horizon in args["h"]:
-                # The same scan with its H steps unrolled into one straight-line program (no
-                # per-iteration loop control), in float32 and with bfloat16 activations.
-                unrolled = with_horizon(base, horizon, scan_unroll=horizon)
                 methods["scan_unrolled"] = (scan_decision(unrolled), args["repeats"])
-                bf16 = with_horizon(base, horizon, scan_unroll=horizon, compute_dtype="bfloat16")
-                methods["scan_unrolled_bf16"] = (scan_decision(bf16), args["repeats"])
-                methods["scan_unrolled_bf16_rbg"] = (scan_decision(bf16), args["repeats"], rbg_key)
+                bf16_decision = scan_decision(bf16)
+                methods["scan_unrolled_bf16"] = (bf16_decision, args["repeats"])
+                methods["scan_unrolled_bf16_rbg"] = (bf16_decision, args["repeats"], rbg_key)
             if n in args["prototype_n"] and horizon in args["prototype_h"]:
                 methods["prototype_jit"] = (prototype_decision(agent, True), 3)
                 methods["prototype_eager"] = (prototype_decision(agent, False), 2)
             if n in args["cem_n"] and horizon in args["cem_h"]:
-                methods["cem"] = (cem_decision(agent, **CEM), max(3, args["repeats"] // 4))
+                methods["cem"] = (cem_decision(agent, **CEM), cem_repeats)
                 if n in args["unrolled_n"]:
-                    fast = with_horizon(
-                        base, horizon, scan_unroll=horizon, compute_dtype="bfloat16"
-                    )
-                    methods["cem_unrolled_bf16"] = (
-                        cem_decision(fast, **CEM),
-                        max(3, args["repeats"] // 4),
-                    )
+                    methods["cem_unrolled_bf16"] = (cem_decision(bf16, **CEM), cem_repeats)
             for method, (fn, repeats, *method_key) in methods.items():
                 call_key = method_key[0] if method_key else key
                 stats = timed(

@@ -5,10 +5,12 @@
 #      benchmark's programs for every variant below are compiled in parallel into the persistent
 #      compilation cache (.jax_cache/, kept on the machine between calls; their timings are
 #      contended and only their compile_s is kept).
-#   b: every variant timed alone, loading its programs from that cache.
-# Variants of the default preset (point_circle1): baseline; RSSM/imagination/look-ahead scans
-# unrolled by 8; bf16 activations; batch 64×64 at the same train ratio (4× fewer, larger updates);
-# all three together.
+#   b [INDEX ...]: those variants (default all) timed alone, loading their programs from that
+#      cache where phase a put them.
+# Variants of the default preset (point_circle1), by index: 0 baseline; 1 RSSM/imagination/
+# look-ahead scans unrolled by 8; 2 bf16 activations; 3 batch 64×64 at the same train ratio (4×
+# fewer, larger updates); 4 all three together; 5 the same with batch 32 (two updates per lockstep
+# step). Phase a warms 0–4 only.
 source benchmarks/gpu/setup.sh
 export JAX_COMPILATION_CACHE_DIR=$PWD/.jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=-1
