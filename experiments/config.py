@@ -44,6 +44,7 @@ RESUMABLE_KEYS = (
     "eval_envs",
     "checkpoint_every",
     "keep_checkpoints",
+    "time_limit",
     "video",
     "video_steps",
     "distributed",
@@ -85,6 +86,10 @@ class RunConfig:
     eval_envs: int = 8
     checkpoint_every: int = 50_000
     keep_checkpoints: int = 3
+    # Wall-clock seconds for this invocation (0: none). The run stops after the epoch that crosses
+    # it as if `steps` were reached there: final eval, checkpoint, summary, curves, video. Re-run
+    # with the same logdir to continue. For time-boxed machines (a GPU loan).
+    time_limit: float = 0.0
     video: bool = True  # write a GIF of camera / reconstruction / open-loop prediction at the end
     video_steps: int = 64  # agent steps in that video
     distributed: bool = False  # multi-host: call jax.distributed.initialize() first
@@ -162,6 +167,8 @@ def _check_run(cfg: RunConfig) -> None:
             raise ConfigError(f"{key}: must be > 0, got {getattr(cfg, key)!r}")
     if not cfg.train_ratio >= 0:
         raise ConfigError(f"train_ratio: must be >= 0, got {cfg.train_ratio!r}")
+    if not cfg.time_limit >= 0:
+        raise ConfigError(f"time_limit: must be >= 0 seconds (0: none), got {cfg.time_limit!r}")
     if cfg.prefill < 0:
         raise ConfigError(f"prefill: must be >= 0, got {cfg.prefill!r}")
     if 500 % cfg.action_repeat:

@@ -222,6 +222,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     )
     wall = float(meta["wall_seconds"])
     last_eval = recording = None
+    started = time.perf_counter()
     try:
         while step < cfg.steps:
             start = time.perf_counter()
@@ -248,12 +249,20 @@ def train(cfg: config_lib.RunConfig) -> dict:
                     f"metric {bad!r} is {metrics[bad]} at env step {step}: stopping. "
                     f"{cfg.logdir}/checkpoints keeps {kept}; this state was not saved."
                 )
-            if _crossed(before, step, cfg.eval_every) or step >= cfg.steps:
+            timed_out = bool(cfg.time_limit) and time.perf_counter() - started >= cfg.time_limit
+            last = step >= cfg.steps or timed_out
+            if _crossed(before, step, cfg.eval_every) or last:
                 last_eval, recording = run.evaluate(cfg, state, step)
                 logger.write({"step": step, **last_eval})
-            if _crossed(before, step, cfg.checkpoint_every) or step >= cfg.steps:
+            if _crossed(before, step, cfg.checkpoint_every) or last:
                 checkpointer.save(step, state, {"step": step, "wall_seconds": wall})
             logger.progress(step)
+            if timed_out and step < cfg.steps:
+                logger.message(
+                    f"time_limit={cfg.time_limit:g} s reached at env step {step} of {cfg.steps}: "
+                    f"stopping here (re-run with logdir={cfg.logdir} to continue)"
+                )
+                break
     finally:
         logger.close()
         checkpointer.close()

@@ -154,3 +154,25 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
+
+
+def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
+    import shutil
+
+    from experiments import config, train
+
+    # A copy of the finished 2048-step run asked for 4096 more with a time limit that the first
+    # epoch already crosses: it stops there with everything a finished run writes.
+    logdir = str(tmp_path / "timed")
+    shutil.copytree(resume_runs[0], logdir)
+    args = [*DEBUG, f"logdir={logdir}", "video=false"]
+    summary = train.train(config.compose([*args, "steps=6144", "time_limit=1e-6"]))
+    records = _records(logdir)
+    stopped = max(r["step"] for r in records)
+    assert 2048 < stopped < 6144 and summary["env_steps"] == stopped
+    assert any(r["step"] == stopped and "eval/return" in r for r in records)
+    ckpt = train.checkpoint_lib.Checkpointer(os.path.join(logdir, "checkpoints"), keep=3)
+    assert ckpt.latest_step() == stopped
+    ckpt.close()
+    with pytest.raises(config.ConfigError, match="time_limit"):
+        config.compose([*args, "time_limit=-1"])
