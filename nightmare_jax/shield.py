@@ -59,11 +59,15 @@ def lookahead(
     def scan_step(carry: LookaheadCarry, step_key: jax.Array):
         latent_key, action_key = jax.random.split(step_key)
         nxt = step(carry.latent, carry.action, latent_key)
-        return LookaheadCarry(nxt, policy(nxt, action_key)), cost(nxt)
+        return LookaheadCarry(nxt, policy(nxt, action_key)), nxt
 
     init = LookaheadCarry(jax.tree.map(tile, latent), tile(first_action))
     step_keys = jax.random.split(rollout_key, horizon)
-    _, costs = jax.lax.scan(scan_step, init, step_keys, unroll=unroll)  # [H, S·N]
+    _, latents = jax.lax.scan(scan_step, init, step_keys, unroll=unroll)  # [H, S·N, ...]
+    # The cost head feeds nothing back into the rollout: applied once to all H·S·N imagined
+    # latents after the scan, it leaves the sequential chain (fewer kernels per imagined step)
+    # and runs as one large matmul per layer instead of H small ones.
+    costs = cost(latents)  # [H, S·N]
     costs = costs.reshape(horizon, samples, num_envs)
     per_sample = jnp.concatenate(
         [jnp.broadcast_to(first_cost, (1, samples, num_envs)), costs], axis=0
