@@ -100,6 +100,49 @@ def lambda_return(
     return returns
 
 
+_INT32_MIN = -(2**31)
+
+
+def _order_keys(x: jax.Array) -> jax.Array:
+    """int32 keys with the order of float32 x (−0.0 and +0.0 share a key)."""
+    bits = jax.lax.bitcast_convert_type(x.astype(jnp.float32), jnp.int32)
+    return jnp.where(bits < 0, _INT32_MIN - bits, bits)
+
+
+def _from_order_keys(keys: jax.Array) -> jax.Array:
+    bits = jnp.where(keys < 0, _INT32_MIN - keys, keys)
+    return jax.lax.bitcast_convert_type(bits, jnp.float32)
+
+
+def percentiles(x: jax.Array, qs: tuple[float, ...]) -> jax.Array:
+    """f32[len(qs)]: `jnp.percentile(x, q)` (linear interpolation) of all of x for each q, without
+    sorting. Each needed order statistic is found by a 32-step bisection over x's float bits (one
+    count over x per step, all ranks at once). A sort of ≥ 16,385 values goes to XLA's CUB sort on
+    GPUs, where the return normaliser's sort at batch 64 failed to compile (README)."""
+    flat = _order_keys(jnp.ravel(x))
+    n = flat.shape[0]
+    pos = jnp.asarray(qs, jnp.float32) / 100.0 * (n - 1)
+    low = jnp.floor(pos)
+    ranks = jnp.concatenate([low, jnp.minimum(low + 1, n - 1)]).astype(jnp.int32)  # [2Q]
+    lo = jnp.full(ranks.shape, jnp.min(flat))
+    hi = jnp.full(ranks.shape, jnp.max(flat))
+
+    def bisect(_, bounds):
+        lo, hi = bounds
+        mid = (lo >> 1) + (hi >> 1) + (lo & hi & 1)  # floor((lo + hi) / 2) without overflow
+        count = jnp.sum(flat[None, :] <= mid[:, None], axis=1)  # [2Q]
+        enough = count >= ranks + 1
+        return jnp.where(enough, lo, mid + 1), jnp.where(enough, mid, hi)
+
+    # 32 halvings take any int32 interval to one key: the smallest v with count(x ≤ v) > rank,
+    # which is the rank-th smallest element itself.
+    lo, _ = jax.lax.fori_loop(0, 32, bisect, (lo, hi))
+    values = _from_order_keys(lo)
+    below, above = jnp.split(values, 2)
+    frac = pos - low
+    return below * (1 - frac) + above * frac
+
+
 def imagine(
     dynamics: Dynamics,
     policy: Callable[[jax.Array, jax.Array], jax.Array],
@@ -218,8 +261,9 @@ class Behaviour:
             jax.lax.stop_gradient(r.returns).reshape(r.returns.shape[0], -1), self.axis_name
         )
         decay = c.return_norm_decay
-        low = decay * norm.low + (1 - decay) * jnp.percentile(flat, c.return_norm_low)
-        high = decay * norm.high + (1 - decay) * jnp.percentile(flat, c.return_norm_high)
+        batch_low, batch_high = percentiles(flat, (c.return_norm_low, c.return_norm_high))
+        low = decay * norm.low + (1 - decay) * batch_low
+        high = decay * norm.high + (1 - decay) * batch_high
         scale = jnp.maximum(c.return_norm_floor, high - low)
         loss = -jnp.mean(r.weight * (r.returns / scale + c.entropy * r.entropy))
         metrics = {

@@ -174,3 +174,16 @@ def test_truncated_normal_sampler_matches_tfp(mean, std):
     ref_grad = (ref_mean(mean + h) - ref_mean(mean - h)) / (2 * h)
     assert np.isfinite(float(grad))
     np.testing.assert_allclose(float(grad), float(ref_grad), atol=1e-2)
+
+
+@pytest.mark.parametrize("shape", [(1,), (7,), (15, 1200)])  # 18,000 values: past the CUB size
+def test_sort_free_percentiles_match_numpy(shape):
+    from nightmare_jax.behaviour import percentiles
+
+    key = jax.random.key(len(shape))
+    x = jax.random.normal(key, shape) * 30.0
+    x = x.at[..., :3].set(jnp.round(x[..., :3])).at[..., 3:5].set(-0.0)  # ties, negative zero
+    qs = (0.0, 5.0, 37.3, 50.0, 95.0, 100.0)
+    got = jax.jit(percentiles, static_argnums=1)(x, qs)
+    want = np.percentile(np.asarray(x, np.float64), qs)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
