@@ -86,9 +86,10 @@ class RunConfig:
     eval_envs: int = 8
     checkpoint_every: int = 50_000
     keep_checkpoints: int = 3
-    # Wall-clock seconds for this invocation (0: none). The run stops after the epoch that crosses
-    # it as if `steps` were reached there: final eval, checkpoint, summary, curves, video. Re-run
-    # with the same logdir to continue. For time-boxed machines (a GPU loan).
+    # Wall-clock seconds of this invocation's training loop, counted from its first epoch
+    # (compilation included, set-up before it not), 0: none. The run stops after the epoch that
+    # crosses it as if `steps` were reached there: final eval, checkpoint, summary, curves, video.
+    # Re-run with the same logdir to continue. For time-boxed machines (a GPU loan).
     time_limit: float = 0.0
     video: bool = True  # write a GIF of camera / reconstruction / open-loop prediction at the end
     video_steps: int = 64  # agent steps in that video

@@ -9,8 +9,8 @@
 # Every phase leaves each run's metrics.jsonl under $OUT/<env>/, so a machine taken back mid-way
 # still leaves the curve up to the last call. Settings beyond the preset (recorded in each run's
 # config.yaml): batch 64 at the preset's train ratio 64 (one update per lockstep step of 32 envs ×
-# action repeat 2), κ = 10 (the CPU finding: at κ = 1 the reward head predicts a constant), a
-# replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but the final one.
+# action repeat 2), a replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but
+# the final one. (The session that made results/<env>/ also passed κ = 10, since then the preset's.)
 # If a batch-64 run dies before its first metrics line (an XLA compile error on an earlier H100),
 # it is relaunched once with the preset's batch 16.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
@@ -18,11 +18,10 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 ENVS="point_circle1 car_circle1"
 ROOT=${ROOT:-/tmp/runs}
 PAPER="preset=default policy=shield steps=1000000 replay_capacity=500000 checkpoint_every=10000000"
-PAPER="$PAPER keep_checkpoints=1 agent.world_model.reward_multiplier=10.0"
+PAPER="$PAPER keep_checkpoints=1"
 COMMON=${COMMON:-$PAPER}  # LOCAL dry runs pass a small preset here
 
 launch() {  # env batch
-  mkdir -p $ROOT
   setsid nohup python -m experiments.run env=$1 $COMMON agent.batch_size=$2 \
     time_limit=$(cat $ROOT/time_limit) logdir=$ROOT/$1_b$2 > $ROOT/$1_b$2.log 2>&1 &
   echo "$1_b$2" > $ROOT/$1.current
