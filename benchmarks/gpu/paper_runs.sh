@@ -1,12 +1,13 @@
-# GPU calls: the issue-6 paper-scale runs (default preset, 64×64 pixels) of point_circle1 and
-# car_circle1 side by side on one GPU, time-boxed to one loan. Three phases, each one call on the
+# GPU calls: the issue-6 paper-scale runs (default preset, 64×64 pixels), side by side on one GPU,
+# RUNS="env:policy ..." (default "point_circle1:shield car_circle1:shield"; e.g.
+# RUNS="point_circle1:shield point_circle1:control" for the paired shield-off comparison), time-boxed to one loan. Three phases, each one call on the
 # same warm machine (the runs live in /tmp/runs there and die with the machine):
 #   bash benchmarks/gpu/paper_runs.sh start SECONDS   install wheels, launch both runs detached with
 #                                                      time_limit=SECONDS, poll until the call's end
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for both runs to write
 #                                                      their summary, curves and GIF; copy them
-# Every phase leaves each run's metrics.jsonl under $OUT/<env>/, so a machine taken back mid-way
+# Every phase leaves each run's metrics.jsonl under $OUT/<env>_<policy>/, so a machine taken back mid-way
 # still leaves the curve up to the last call. Settings beyond the preset (recorded in each run's
 # config.yaml): batch 64 at the preset's train ratio 64 (one update per lockstep step of 32 envs ×
 # action repeat 2), a replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but
@@ -15,37 +16,39 @@
 # it is relaunched once with the preset's batch 16.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-ENVS="point_circle1 car_circle1"
+RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
 ROOT=${ROOT:-/tmp/runs}
-PAPER="preset=default policy=shield steps=1000000 replay_capacity=500000 checkpoint_every=10000000"
+PAPER="preset=default steps=1000000 replay_capacity=500000 checkpoint_every=10000000"
 PAPER="$PAPER keep_checkpoints=1"
 COMMON=${COMMON:-$PAPER}  # LOCAL dry runs pass a small preset here
 
-launch() {  # env batch
-  setsid nohup python -m experiments.run env=$1 $COMMON agent.batch_size=$2 \
-    time_limit=$(cat $ROOT/time_limit) logdir=$ROOT/$1_b$2 > $ROOT/$1_b$2.log 2>&1 &
-  echo "$1_b$2" > $ROOT/$1.current
+launch() {  # env:policy batch
+  local env=${1%%:*} policy=${1##*:} name=${1/:/_}
+  setsid nohup python -m experiments.run env=$env $COMMON policy=$policy agent.batch_size=$2 \
+    time_limit=$(cat $ROOT/time_limit) logdir=$ROOT/${name}_b$2 > $ROOT/${name}_b$2.log 2>&1 &
+  echo "${name}_b$2" > $ROOT/$name.current
 }
 
 copy() {  # the metrics of every run so far, and the end of its log
-  for env in $ENVS; do
-    [ -f $ROOT/$env.current ] || continue
-    run=$(cat $ROOT/$env.current)
-    mkdir -p $OUT/$env
-    cp $ROOT/$run/metrics.jsonl $OUT/$env/ 2>/dev/null
-    for f in summary.json curves.png agent.gif; do cp $ROOT/$run/$f $OUT/$env/ 2>/dev/null; done
+  for spec in $RUNS; do
+    name=${spec/:/_}
+    [ -f $ROOT/$name.current ] || continue
+    run=$(cat $ROOT/$name.current)
+    mkdir -p $OUT/$name
+    cp $ROOT/$run/metrics.jsonl $OUT/$name/ 2>/dev/null
+    for f in summary.json curves.png agent.gif; do cp $ROOT/$run/$f $OUT/$name/ 2>/dev/null; done
     echo "== $run: $(wc -l < $ROOT/$run/metrics.jsonl 2>/dev/null) metric lines"
     tail -c 300 $ROOT/$run.log | tr '\r' '\n' | grep -v '^\s*$' | tail -2
   done
 }
 
 watch() {  # relaunch a batch-64 run once with batch 16 if it died before its first metrics line
-  for env in $ENVS; do
-    run=$(cat $ROOT/$env.current)
-    if [ "$run" = "${env}_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
+  for spec in $RUNS; do
+    run=$(cat $ROOT/${spec/:/_}.current)
+    if [ "$run" = "${spec/:/_}_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
       && [ ! -s $ROOT/$run/metrics.jsonl ]; then
       echo "!! $run died early:"; grep -m3 -i "error" $ROOT/$run.log
-      launch $env 16
+      launch $spec 16
     fi
   done
 }
@@ -58,7 +61,7 @@ poll() {  # until this call has run $1 seconds
 case $1 in
   start)
     mkdir -p $ROOT && echo "${2:?time limit in seconds}" > $ROOT/time_limit
-    for env in $ENVS; do launch $env 64; done
+    for spec in $RUNS; do launch $spec 64; done
     poll ${POLL:-565} ;;
   poll) poll ${2:-575} ;;
   finish)
