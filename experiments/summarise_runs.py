@@ -1,7 +1,9 @@
 """Compare runs: `python -m experiments.summarise_runs RUN_DIR ... --out results/cpu_small`.
 
 Reads only what a run directory keeps (`config.yaml`, `metrics.jsonl`), so it works on finished,
-stopped and still-running runs alike. Writes into `--out`:
+stopped and still-running runs alike. A directory without `config.yaml` (results copied off a
+GPU machine, where only metrics and the final `summary.json` came back) takes env, policy and
+seed from its `summary.json` instead (and has no target step count). Writes into `--out`:
 
 - `summary.json`: per run, env steps reached (and whether the configured total was), wall seconds,
   final and last-10 % eval return and cost, cumulative training cost and cost rate, the fraction of
@@ -40,6 +42,7 @@ from experiments.plot import (  # noqa: E402
 )
 
 CONFIG_FILE = "config.yaml"
+RUN_SUMMARY_FILE = "summary.json"
 LABELS = {
     "shield": "full agent (shield)",
     "control": "shield off (control actor)",
@@ -53,10 +56,19 @@ def _name(run_dir: str) -> str:
 
 def _config(run_dir: str) -> dict:
     path = os.path.join(run_dir, CONFIG_FILE)
-    if not os.path.isfile(path):
-        return {}
-    with open(path) as f:
-        return yaml.safe_load(f) or {}
+    if os.path.isfile(path):
+        with open(path) as f:
+            return yaml.safe_load(f) or {}
+    path = os.path.join(run_dir, RUN_SUMMARY_FILE)  # written by experiments.run at the end
+    if os.path.isfile(path):
+        with open(path) as f:
+            run = json.load(f)
+        return {
+            "policy": run.get("policy"),
+            "env": {"name": run.get("env")},
+            "seed": run.get("seed"),
+        }
+    return {}
 
 
 def _mean(values: list[float]) -> float | None:
@@ -158,7 +170,10 @@ def compare(runs: dict[str, dict]) -> dict:
     return out
 
 
-def plot(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
+DEFAULT_TITLE = "point_circle1, preset=small on CPU"
+
+
+def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEFAULT_TITLE) -> str:
     """Eval return, eval cost (budget line) and cumulative training cost vs env steps."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax_return, ax_cost, ax_train = axes
@@ -193,7 +208,7 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     ax_return.set(title="eval episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="eval episodic cost", xlabel="env steps", ylabel="cost per 500-step episode")
     ax_train.set(title="cumulative training cost (all envs)", xlabel="env steps", ylabel="cost")
-    title = "point_circle1, preset=small on CPU: eval mean (± std over eval episodes, one seed)"
+    title = f"{title}: eval mean (± std over eval episodes, one seed)"
     return finish_figure(fig, axes, title, out)
 
 
@@ -201,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point; exit status 2 on a missing run directory."""
     parser = run_dirs_parser(__doc__.splitlines()[0], "results directory to write", True)
     parser.add_argument("--note", default=None, help="free text stored in summary.json")
+    parser.add_argument("--title", default=DEFAULT_TITLE, help="what the runs are, for the plot")
     args = parse_run_dirs(parser, argv)
     if args is None:
         return 2
@@ -211,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         runs[name] = summarise_run(run_dir)
         dest = os.path.join(args.out, name)
         os.makedirs(dest, exist_ok=True)
-        for file in (METRICS_FILE, CONFIG_FILE):
+        for file in (METRICS_FILE, CONFIG_FILE, RUN_SUMMARY_FILE):
             if os.path.isfile(os.path.join(run_dir, file)):
                 shutil.copyfile(os.path.join(run_dir, file), os.path.join(dest, file))
     summary = {"runs": runs, "comparison": compare(runs)}
@@ -219,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         summary["note"] = args.note
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
-    print(plot(args.run_dirs, os.path.join(args.out, "curves.png"), args.budget))
+    print(plot(args.run_dirs, os.path.join(args.out, "curves.png"), args.budget, args.title))
     print(json.dumps(summary["comparison"], indent=2))
     return 0
 

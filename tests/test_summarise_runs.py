@@ -44,3 +44,24 @@ def test_seed_paired_and_mean_comparisons(tmp_path):
     assert per_seed["0"]["shield_minus_control_train_cost_total"] == pytest.approx(20.0 - 50.0)
     assert (out / "curves.png").stat().st_size > 10_000
     assert (out / "shield_seed1" / "metrics.jsonl").is_file()
+
+
+def test_run_without_config_takes_policy_from_its_summary(tmp_path):
+    """Results copied off a GPU machine keep metrics.jsonl and summary.json, not config.yaml."""
+    dirs = [
+        _run(tmp_path, "shield", "shield", 0, [(1000, 3.0, 0.0)], 0.05),
+        _run(tmp_path, "control", "control", 0, [(1000, 30.0, 300.0)], 0.4),
+    ]
+    for path, policy in zip(dirs, ("shield", "control"), strict=True):
+        (tmp_path / path / "config.yaml").unlink()
+        run_summary = {"env": "point_circle1", "policy": policy, "seed": 0, "env_steps": 1000}
+        (tmp_path / path / "summary.json").write_text(json.dumps(run_summary))
+    out = tmp_path / "results"
+    assert summarise_runs.main([*dirs, "--out", str(out), "--title", "on a GPU"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"]["control"]["policy"] == "control"
+    assert summary["runs"]["shield"]["env"] == "point_circle1"
+    assert summary["comparison"]["per_seed"]["0"][
+        "shield_minus_control_train_cost_total"
+    ] == pytest.approx(50.0 - 400.0)
+    assert json.loads((out / "shield" / "summary.json").read_text())["policy"] == "shield"
