@@ -117,8 +117,9 @@ def _from_order_keys(keys: jax.Array) -> jax.Array:
 def percentiles(x: jax.Array, qs: tuple[float, ...]) -> jax.Array:
     """f32[len(qs)]: `jnp.percentile(x, q)` (linear interpolation) of all of x for each q, without
     sorting. Each needed order statistic is found by a 32-step bisection over x's float bits (one
-    count over x per step, all ranks at once). A sort of ≥ 16,385 values goes to XLA's CUB sort on
-    GPUs, where the return normaliser's sort at batch 64 failed to compile (README)."""
+    count over x per step, all ranks at once). Written when the sort inside jnp.percentile was the
+    suspect for batch 64's GPU compile failure; a later H100 probe cleared the sort (README,
+    Known problems). Kept: it is exact, tested against np.percentile, and sorts nothing."""
     flat = _order_keys(jnp.ravel(x))
     n = flat.shape[0]
     pos = jnp.asarray(qs, jnp.float32) / 100.0 * (n - 1)

@@ -1,0 +1,73 @@
+"""GPU probe: which program fails to compile at `agent.batch_size=64`, and from which batch on?
+
+    python benchmarks/gpu/batch_probe.py [B ...] [parts] [pmap]
+
+For each batch size B (default 16 32 48 64) compiles (lower + compile, nothing run) the default
+AgentConfig's jitted `train_step` and prints ok / FAIL with the seconds it took. With `parts`,
+every B whose train_step failed also compiles its five updates alone (world model; control actor
++ reward critic; safe actor + cost critic; discriminator; Lagrange), the behaviour ones on the
+world model's posterior shapes, to name the part that XLA rejects. With `pmap`, the pmapped
+train_step on one device too (the training epoch uses that one). The sort hypothesis of the
+README's Known problems is already ruled out (`sort_probe.py`: jnp.percentile over 61,440 values
+compiles on an H100); add `XLA_FLAGS=--xla_dump_to=DIR` around a failing case for its HLO.
+"""
+
+import dataclasses
+import sys
+import time
+
+import jax
+
+from nightmare_jax import Agent, AgentConfig
+from nightmare_jax.testing import synthetic_batch
+
+
+def attempt(label: str, fn, *args) -> bool:
+    """Compile jitted fn on args (arrays or shape structs); print the outcome."""
+    start = time.perf_counter()
+    try:
+        jax.jit(fn).lower(*args).compile()
+    except Exception as err:  # noqa: BLE001 - the probe reports any failure
+        seconds = time.perf_counter() - start
+        print(f"{label}: FAIL after {seconds:.1f} s: {type(err).__name__}: {str(err)[:300]}")
+        return False
+    print(f"{label}: ok ({time.perf_counter() - start:.1f} s)")
+    return True
+
+
+def probe(batch_size: int, parts: bool, pmap: bool) -> None:
+    config = dataclasses.replace(AgentConfig(), batch_size=batch_size)
+    agent = Agent(config)
+    state = jax.eval_shape(agent.init, jax.random.key(0))
+    batch = jax.eval_shape(lambda k: synthetic_batch(config, k), jax.random.key(1))
+    key = jax.random.key(2)
+    ok = attempt(f"B={batch_size} train_step", agent.train_step, state, batch, key)
+    if pmap:
+        stacked = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype), (state, batch)
+        )
+        keys = jax.random.split(key, 1)
+        start = time.perf_counter()
+        try:
+            # jax.pmap itself (parallel.pmap's CPU work-around for zero-size arrays has no
+            # .lower); the same program the epoch runs on a GPU.
+            step = jax.pmap(Agent(config, "devices").train_step, axis_name="devices")
+            step.lower(*stacked, keys).compile()
+            print(f"B={batch_size} pmap train_step: ok ({time.perf_counter() - start:.1f} s)")
+        except Exception as err:  # noqa: BLE001
+            print(f"B={batch_size} pmap train_step: FAIL {type(err).__name__}: {str(err)[:300]}")
+    if ok or not parts:
+        return
+    attempt(f"B={batch_size} world model", agent.update_world_model, state, batch, key)
+    posterior = jax.eval_shape(agent.update_world_model, state, batch, key)[1]
+    for name in ("update_control", "update_safe", "update_discriminator"):
+        attempt(f"B={batch_size} {name}", getattr(agent, name), state, posterior, key)
+    attempt(f"B={batch_size} update_lagrange", agent.update_lagrange, state, batch["cost_estimate"])
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    print(jax.devices()[0].device_kind, jax.__version__)
+    sizes = [int(a) for a in args if a.isdigit()] or [16, 32, 48, 64]
+    for size in sizes:
+        probe(size, "parts" in args, "pmap" in args)
