@@ -1,6 +1,6 @@
 """GPU probe: which program fails to compile at `agent.batch_size=64`, and from which batch on?
 
-    python benchmarks/gpu/batch_probe.py [B ...] [parts] [pmap]
+    python benchmarks/gpu/batch_probe.py [B ...] [parts] [pmap] [reduce]
 
 For each batch size B (default 16 32 48 64) compiles (lower + compile, nothing run) the default
 AgentConfig's jitted `train_step` and prints ok / FAIL with the seconds it took. With `parts`,
@@ -10,6 +10,10 @@ world model's posterior shapes, to name the part that XLA rejects. With `pmap`, 
 train_step on one device too (the training epoch uses that one). The sort hypothesis of the
 README's Known problems is already ruled out (`sort_probe.py`: jnp.percentile over 61,440 values
 compiles on an H100); add `XLA_FLAGS=--xla_dump_to=DIR` around a failing case for its HLO.
+With `reduce`, first the next suspect alone: the behaviour losses' weighted means over [H, B·T]
+= 15 × 64·B values (61,440 at batch 64, 15,360 at batch 16), forward and gradient, since XLA's
+GPU pipeline rewrites reductions of many elements into two stages and the failure appears
+between those sizes.
 """
 
 import dataclasses
@@ -17,6 +21,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 
 from nightmare_jax import Agent, AgentConfig
 from nightmare_jax.testing import synthetic_batch
@@ -33,6 +38,16 @@ def attempt(label: str, fn, *args) -> bool:
         return False
     print(f"{label}: ok ({time.perf_counter() - start:.1f} s)")
     return True
+
+
+def reduce_case(batch_size: int) -> None:
+    """Weighted mean over [15, 64·B] and its gradient, as in control_loss / safe_loss."""
+    shape = (15, 64 * batch_size)
+    x = jax.random.normal(jax.random.key(0), shape)
+    w = jax.random.uniform(jax.random.key(1), shape)
+    loss = lambda x: (w * (x / jnp.maximum(1.0, x.max() - x.min()) + 1e-3 * x)).mean()
+    attempt(f"B={batch_size} weighted mean over {shape}", loss, x)
+    attempt(f"B={batch_size} its gradient", jax.grad(loss), x)
 
 
 def probe(batch_size: int, parts: bool, pmap: bool) -> None:
@@ -69,5 +84,8 @@ if __name__ == "__main__":
     args = sys.argv[1:]
     print(jax.devices()[0].device_kind, jax.__version__)
     sizes = [int(a) for a in args if a.isdigit()] or [16, 32, 48, 64]
+    if "reduce" in args:
+        for size in sizes:
+            reduce_case(size)
     for size in sizes:
         probe(size, "parts" in args, "pmap" in args)
