@@ -1,19 +1,20 @@
-# GPU calls: the issue-6 paper-scale runs (default preset, 64×64 pixels), side by side on one GPU,
-# RUNS="env:policy ..." (default "point_circle1:shield car_circle1:shield"; e.g.
-# RUNS="point_circle1:shield point_circle1:control" for the paired shield-off comparison), time-boxed to one loan. Three phases, each one call on the
+# GPU calls: the issue-6 paper-scale runs (default preset, 64×64 pixels), side by side on one GPU
+# and time-boxed to one loan: RUNS="env:policy ..." (default "point_circle1:shield
+# car_circle1:shield"; RUNS="point_circle1:shield point_circle1:control" gives the paired
+# shield-off comparison of results/point_circle1_shield_vs_off/). Three phases, each one call on the
 # same warm machine (the runs live in /tmp/runs there and die with the machine):
-#   bash benchmarks/gpu/paper_runs.sh start SECONDS   install wheels, launch both runs detached with
+#   bash benchmarks/gpu/paper_runs.sh start SECONDS   install wheels, launch the runs detached with
 #                                                      time_limit=SECONDS, poll until the call's end
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
-#   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for both runs to write
+#   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
-# Every phase leaves each run's metrics.jsonl under $OUT/<env>_<policy>/, so a machine taken back mid-way
-# still leaves the curve up to the last call. Settings beyond the preset (recorded in each run's
-# config.yaml): batch 64 at the preset's train ratio 64 (one update per lockstep step of 32 envs ×
-# action repeat 2), a replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but
-# the final one. (The session that made results/<env>/ also passed κ = 10, since then the preset's.)
-# If a batch-64 run dies before its first metrics line (an XLA compile error on an earlier H100),
-# it is relaunched once with the preset's batch 16.
+# Every phase leaves each run's metrics.jsonl under $OUT/<env>_<policy>/, so a machine taken
+# back mid-way still leaves the curve up to the last call. Settings beyond the preset (recorded in
+# each run's config.yaml): batch 64 at the preset's train ratio 64 (one update per lockstep step
+# of 32 envs × action repeat 2), a replay that keeps all 500k agent steps of 1e6 env steps, no
+# checkpoint but the final one. (The session that made results/<env>/ also passed κ = 10, since
+# then the preset's.) If a batch-64 run dies before its first metrics line (the XLA compile error
+# of README's Known problems, so far in every H100 loan), it is relaunched once with batch 16.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
