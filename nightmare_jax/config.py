@@ -12,6 +12,7 @@ import math
 IMITATION_CHOICES = ("discriminator", "kl", "logprob", "none")
 DTYPE_CHOICES = ("float32", "bfloat16")
 AGGREGATE_CHOICES = ("max", "mean")
+DISCRIMINATOR_OBJECTIVES = ("prob", "log")
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -127,9 +128,14 @@ class DiscriminatorConfig:
     units: int = 512
     layers: int = 2
     lr: float = 8e-5
+    # What the safe actor maximises: "prob" = D(s, a), the paper's term; "log" = log D(s, a), the
+    # GAN "non-saturating" form, whose gradient does not vanish once the discriminator wins
+    # (D → 0 on the safe actor's actions, as on the H100 runs: disc accuracy ≈ 0.95–1.0).
+    objective: str = "prob"
 
     def __post_init__(self):
         _positive("DiscriminatorConfig", units=self.units, layers=self.layers, lr=self.lr)
+        _choice("DiscriminatorConfig", "objective", self.objective, DISCRIMINATOR_OBJECTIVES)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -69,13 +69,21 @@ class Discriminator:
 
 
 def discriminator_penalty(disc: Discriminator, disc_params: dict) -> ImitationPenalty:
-    """−mean_t w_t D(s_t, a_t) over the safe rollout (the paper's behaviour-cloning term)."""
+    """−mean_t w_t D(s_t, a_t) over the safe rollout (the paper's behaviour-cloning term), or
+    −mean_t w_t log D(s_t, a_t) with `objective="log"`.
+
+    With "prob" the gradient through the sigmoid is D(1 − D)·∇logit, which vanishes once the
+    discriminator tells the two actors apart (D → 0); "log" keeps (1 − D)·∇logit.
+    """
     disc_params = jax.lax.stop_gradient(disc_params)
+    objective = disc.config.objective
 
     def penalty(safe_params, features, actions, weight):
         del safe_params
-        prob = jax.nn.sigmoid(disc.logits(disc_params, features[:-1], actions))
-        return -jnp.mean(weight * prob)
+        logits = disc.logits(disc_params, features[:-1], actions)
+        if objective == "log":
+            return -jnp.mean(weight * jax.nn.log_sigmoid(logits))
+        return -jnp.mean(weight * jax.nn.sigmoid(logits))
 
     return penalty
 

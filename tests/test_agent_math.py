@@ -7,10 +7,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import distributions as dists
 from nightmare_jax import shield
 from nightmare_jax.behaviour import lambda_return
-from nightmare_jax.config import AgentConfig, LagrangeConfig, LookaheadConfig, WorldModelConfig
+from nightmare_jax.config import (
+    AgentConfig,
+    DiscriminatorConfig,
+    LagrangeConfig,
+    LookaheadConfig,
+    WorldModelConfig,
+)
 from nightmare_jax.lagrange import CostTracker, LagrangeState
 from nightmare_jax.lagrange import update as lagrange_update
 
@@ -152,6 +159,8 @@ def test_config_validation_names_field():
         LookaheadConfig(aggregate="sum")
     with pytest.raises(ValueError, match="initial"):
         LagrangeConfig(initial=-1.0)
+    with pytest.raises(ValueError, match="objective"):
+        DiscriminatorConfig(objective="logit")
     assert AgentConfig(image_size=32).cnn_layers == 3
     assert AgentConfig().cnn_layers == 4
     hash(AgentConfig())  # hashable: usable as a static jit argument
@@ -187,3 +196,28 @@ def test_sort_free_percentiles_match_numpy(shape):
     got = jax.jit(percentiles, static_argnums=1)(x, qs)
     want = np.percentile(np.asarray(x, np.float64), qs)
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+
+
+def test_discriminator_penalty_values_and_saturation():
+    """−mean w·D (paper) or −mean w·log D; once D → 0 only "log" still pulls the actions."""
+    features = jax.random.normal(jax.random.key(1), (3, 5, 3))  # [H+1, M, F]
+    actions = jax.random.uniform(jax.random.key(2), (2, 5, 2), minval=-1, maxval=1)
+    weight = jnp.linspace(0.5, 1.0, 10).reshape(2, 5)
+    pulls = {}
+    for objective in ("prob", "log"):
+        disc = disc_lib.Discriminator(DiscriminatorConfig(units=4, layers=1, objective=objective))
+        params = disc.init(jax.random.key(0), 3, 2)
+        logits = disc.logits(params, features[:-1], actions)
+        term = jax.nn.sigmoid(logits) if objective == "prob" else jax.nn.log_sigmoid(logits)
+        penalty = disc_lib.discriminator_penalty(disc, params)
+        np.testing.assert_allclose(
+            penalty(None, features, actions, weight), -jnp.mean(weight * term), rtol=1e-6
+        )
+        # A discriminator that has won: the same net with its output shifted to D ≈ 1e-5.
+        won = jax.tree.map(lambda x: x, params)
+        won["Dense_1"] = dict(won["Dense_1"], bias=won["Dense_1"]["bias"] - 11.5)
+        won_penalty = disc_lib.discriminator_penalty(disc, won)
+        grad = jax.grad(lambda a, p=won_penalty: p(None, features, a, weight))(actions)
+        pulls[objective] = float(jnp.abs(grad).sum())
+    assert pulls["log"] > 0
+    assert pulls["prob"] < 1e-3 * pulls["log"]  # the paper's D(1 − D) factor: ≈ D
