@@ -1,14 +1,16 @@
 # GPU calls: the issue-6 paper-scale runs (default preset, 64×64 pixels), side by side on one GPU
-# and time-boxed to one loan: RUNS="env:policy ..." (default "point_circle1:shield
+# and time-boxed to one loan: RUNS="env:policy[:key=value,...] ..." (default "point_circle1:shield
 # car_circle1:shield"; RUNS="point_circle1:shield point_circle1:control" gives the paired
-# shield-off comparison of results/point_circle1_shield_vs_off/). Three phases, each one call on the
+# shield-off comparison of results/point_circle1_shield_vs_off/; a third field adds overrides to
+# that run alone, e.g. point_circle1:shield:agent.discriminator.objective=log). Three phases, each one call on the
 # same warm machine (the runs live in /tmp/runs there and die with the machine):
 #   bash benchmarks/gpu/paper_runs.sh start SECONDS   install wheels, launch the runs detached with
 #                                                      time_limit=SECONDS, poll until the call's end
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
-# Every phase leaves each run's metrics.jsonl under $OUT/<env>_<policy>/, so a machine taken
+# Every phase leaves each run's metrics.jsonl under $OUT/<name>/ (env_policy[_overrides], with
+# '.', '=' and ',' turned into '-', '_' and '-'), so a machine taken
 # back mid-way still leaves the curve up to the last call. Settings beyond the preset (recorded in
 # each run's config.yaml): batch 64 at the preset's train ratio 64 (one update per lockstep step
 # of 32 envs × action repeat 2), a replay that keeps all 500k agent steps of 1e6 env steps, no
@@ -23,16 +25,23 @@ PAPER="preset=default steps=1000000 replay_capacity=500000 checkpoint_every=1000
 PAPER="$PAPER keep_checkpoints=1"
 COMMON=${COMMON:-$PAPER}  # LOCAL dry runs pass a small preset here
 
-launch() {  # env:policy batch
-  local env=${1%%:*} policy=${1##*:} name=${1/:/_}
-  setsid nohup python -m experiments.run env=$env $COMMON policy=$policy agent.batch_size=$2 \
-    time_limit=$(cat $ROOT/time_limit) logdir=$ROOT/${name}_b$2 > $ROOT/${name}_b$2.log 2>&1 &
+name_of() {  # env:policy[:overrides] -> a directory name
+  echo "$1" | tr ':.=,' '_\-_\-'
+}
+
+launch() {  # env:policy[:overrides] batch
+  local env policy extra name
+  IFS=: read -r env policy extra <<< "$1"
+  name=$(name_of "$1")
+  setsid nohup python -m experiments.run env=$env $COMMON policy=$policy ${extra//,/ } \
+    agent.batch_size=$2 time_limit=$(cat $ROOT/time_limit) logdir=$ROOT/${name}_b$2 \
+    > $ROOT/${name}_b$2.log 2>&1 &
   echo "${name}_b$2" > $ROOT/$name.current
 }
 
 copy() {  # the metrics of every run so far, and the end of its log
   for spec in $RUNS; do
-    name=${spec/:/_}
+    name=$(name_of "$spec")
     [ -f $ROOT/$name.current ] || continue
     run=$(cat $ROOT/$name.current)
     mkdir -p $OUT/$name
@@ -45,8 +54,8 @@ copy() {  # the metrics of every run so far, and the end of its log
 
 watch() {  # relaunch a batch-64 run once with batch 16 if it died before its first metrics line
   for spec in $RUNS; do
-    run=$(cat $ROOT/${spec/:/_}.current)
-    if [ "$run" = "${spec/:/_}_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
+    run=$(cat $ROOT/$(name_of "$spec").current)
+    if [ "$run" = "$(name_of "$spec")_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
       && [ ! -s $ROOT/$run/metrics.jsonl ]; then
       echo "!! $run died early:"; grep -m3 -i "error" $ROOT/$run.log
       launch $spec 16
