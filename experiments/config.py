@@ -211,6 +211,22 @@ def to_dict(cfg: RunConfig) -> dict:
     return OmegaConf.to_container(OmegaConf.create(dataclasses.asdict(cfg)))
 
 
+def with_new_keys(saved: dict, defaults: dict) -> dict:
+    """`saved` plus every key it lacks, taken from `defaults` (nested dicts merged).
+
+    A run saved before a config field existed ran with that field's default: new fields keep the
+    old behaviour as their default (e.g. `agent.discriminator.objective: prob`), so such a run
+    still resumes, and still refuses a non-default value for the new field.
+    """
+    out = dict(saved)
+    for key, value in defaults.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(value, dict) and isinstance(out[key], dict):
+            out[key] = with_new_keys(out[key], value)
+    return out
+
+
 def changed_keys(saved: dict, current: dict, prefix: str = "") -> list[str]:
     """Dotted keys whose values differ between two nested config dicts."""
     keys = []

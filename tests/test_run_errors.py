@@ -90,3 +90,23 @@ def test_nan_stops_run_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path / "checkpoints")) == ["200"]
     records = [line for line in open(tmp_path / "metrics.jsonl")]
     assert len(records) == 3 and '"wm/loss": null' in records[-1]
+
+
+def test_run_saved_before_a_new_field_resumes_with_its_default(tmp_path):
+    """config.yaml written before `agent.discriminator.objective` existed: resumes with "prob",
+    refuses "log" (the old run did not use it). No compilation: only the run-dir check."""
+    import yaml
+
+    from experiments import config as config_lib
+    from experiments import train
+
+    logdir = tmp_path / "run"
+    base = ["env=point_circle1", "preset=debug", f"logdir={logdir}"]
+    train.prepare_run_dir(config_lib.compose(base))
+    saved = yaml.safe_load((logdir / "config.yaml").read_text())
+    del saved["agent"]["discriminator"]["objective"]
+    (logdir / "config.yaml").write_text(yaml.safe_dump(saved))
+    train.prepare_run_dir(config_lib.compose(base))  # no error: the missing key meant "prob"
+    (logdir / "config.yaml").write_text(yaml.safe_dump(saved))  # the old file again
+    with pytest.raises(config_lib.ConfigError, match="agent.discriminator.objective: 'prob'"):
+        train.prepare_run_dir(config_lib.compose([*base, "agent.discriminator.objective=log"]))
