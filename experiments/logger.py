@@ -17,7 +17,11 @@ import sys
 from tensorboardX import SummaryWriter
 from tqdm import tqdm
 
+# The small files of a run directory: metrics (this module), the resolved config and the final
+# summary (experiments.train), read back by the plotting and comparison tools.
 METRICS_FILE = "metrics.jsonl"
+CONFIG_FILE = "config.yaml"
+SUMMARY_FILE = "summary.json"
 
 
 def read_metrics(path: str) -> list[dict]:

@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
+from experiments.logger import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, read_metrics  # noqa: E402
 from experiments.plot import (  # noqa: E402
     BUDGET,
     _series,
@@ -41,8 +41,6 @@ from experiments.plot import (  # noqa: E402
     run_dirs_parser,
 )
 
-CONFIG_FILE = "config.yaml"
-RUN_SUMMARY_FILE = "summary.json"
 LABELS = {
     "shield": "full agent (shield)",
     "control": "shield off (control actor)",
@@ -59,7 +57,7 @@ def _config(run_dir: str) -> dict:
     if os.path.isfile(path):
         with open(path) as f:
             return yaml.safe_load(f) or {}
-    path = os.path.join(run_dir, RUN_SUMMARY_FILE)  # written by experiments.run at the end
+    path = os.path.join(run_dir, SUMMARY_FILE)  # written by experiments.run at the end
     if os.path.isfile(path):
         with open(path) as f:
             run = json.load(f)
@@ -227,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         runs[name] = summarise_run(run_dir)
         dest = os.path.join(args.out, name)
         os.makedirs(dest, exist_ok=True)
-        for file in (METRICS_FILE, CONFIG_FILE, RUN_SUMMARY_FILE):
+        for file in (METRICS_FILE, CONFIG_FILE, SUMMARY_FILE):
             if os.path.isfile(os.path.join(run_dir, file)):
                 shutil.copyfile(os.path.join(run_dir, file), os.path.join(dest, file))
     summary = {"runs": runs, "comparison": compare(runs)}

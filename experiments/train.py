@@ -24,10 +24,8 @@ from experiments import checkpoint as checkpoint_lib
 from experiments import config as config_lib
 from experiments import evaluate as evaluate_lib
 from experiments import loop as loop_lib
-from experiments.logger import METRICS_FILE, Logger, read_metrics
+from experiments.logger import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, Logger, read_metrics
 from nightmare_jax import Agent, parallel
-
-CONFIG_FILE = "config.yaml"
 
 
 class RunExistsError(RuntimeError):
@@ -295,7 +293,7 @@ def summarise_run(cfg: config_lib.RunConfig, wall: float, last_eval: dict | None
         ),
         "final_eval": last_eval,
     }
-    with open(os.path.join(cfg.logdir, "summary.json"), "w") as f:
+    with open(os.path.join(cfg.logdir, SUMMARY_FILE), "w") as f:
         json.dump(summary, f, indent=2)
     return summary
 

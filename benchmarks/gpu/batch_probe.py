@@ -27,11 +27,12 @@ from nightmare_jax import Agent, AgentConfig
 from nightmare_jax.testing import synthetic_batch
 
 
-def attempt(label: str, fn, *args) -> bool:
-    """Compile jitted fn on args (arrays or shape structs); print the outcome."""
+def attempt(label: str, fn, *args, lower=None) -> bool:
+    """Compile jitted fn on args (arrays or shape structs), or `lower()`'s program; print the
+    outcome."""
     start = time.perf_counter()
     try:
-        jax.jit(fn).lower(*args).compile()
+        (lower() if lower else jax.jit(fn).lower(*args)).compile()
     except Exception as err:  # noqa: BLE001 - the probe reports any failure
         seconds = time.perf_counter() - start
         print(f"{label}: FAIL after {seconds:.1f} s: {type(err).__name__}: {str(err)[:300]}")
@@ -62,15 +63,10 @@ def probe(batch_size: int, parts: bool, pmap: bool) -> None:
             lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype), (state, batch)
         )
         keys = jax.random.split(key, 1)
-        start = time.perf_counter()
-        try:
-            # jax.pmap itself (parallel.pmap's CPU work-around for zero-size arrays has no
-            # .lower); the same program the epoch runs on a GPU.
-            step = jax.pmap(Agent(config, "devices").train_step, axis_name="devices")
-            step.lower(*stacked, keys).compile()
-            print(f"B={batch_size} pmap train_step: ok ({time.perf_counter() - start:.1f} s)")
-        except Exception as err:  # noqa: BLE001
-            print(f"B={batch_size} pmap train_step: FAIL {type(err).__name__}: {str(err)[:300]}")
+        # jax.pmap itself (parallel.pmap's CPU work-around for zero-size arrays has no .lower);
+        # the same program the epoch runs on a GPU.
+        step = jax.pmap(Agent(config, "devices").train_step, axis_name="devices")
+        attempt(f"B={batch_size} pmap train_step", None, lower=lambda: step.lower(*stacked, keys))
     if ok or not parts:
         return
     attempt(f"B={batch_size} world model", agent.update_world_model, state, batch, key)

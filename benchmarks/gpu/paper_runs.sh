@@ -2,21 +2,21 @@
 # and time-boxed to one loan: RUNS="env:policy[:key=value,...] ..." (default "point_circle1:shield
 # car_circle1:shield"; RUNS="point_circle1:shield point_circle1:control" gives the paired
 # shield-off comparison of results/point_circle1_shield_vs_off/; a third field adds overrides to
-# that run alone, e.g. point_circle1:shield:agent.discriminator.objective=log). Three phases, each one call on the
-# same warm machine (the runs live in /tmp/runs there and die with the machine):
+# that run alone, e.g. point_circle1:shield:agent.discriminator.objective=log). Three phases, each
+# one call on the same warm machine (the runs live in /tmp/runs there and die with the machine):
 #   bash benchmarks/gpu/paper_runs.sh start SECONDS   install wheels, launch the runs detached with
 #                                                      time_limit=SECONDS, poll until the call's end
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
 # Every phase leaves each run's metrics.jsonl under $OUT/<name>/ (env_policy[_overrides], with
-# '.', '=' and ',' turned into '-', '_' and '-'), so a machine taken
-# back mid-way still leaves the curve up to the last call. Settings beyond the preset (recorded in
-# each run's config.yaml): batch 64 at the preset's train ratio 64 (one update per lockstep step
-# of 32 envs × action repeat 2), a replay that keeps all 500k agent steps of 1e6 env steps, no
-# checkpoint but the final one. (The session that made results/<env>/ also passed κ = 10, since
-# then the preset's.) If a batch-64 run dies before its first metrics line (the XLA compile error
-# of README's Known problems, so far in every H100 loan), it is relaunched once with batch 16.
+# '.', '=' and ',' turned into '-', '_' and '-'), so a machine taken back mid-way still leaves the
+# curve up to the last call. Settings beyond the preset (recorded in each run's config.yaml):
+# batch 64 at the preset's train ratio 64 (one update per lockstep step of 32 envs × action repeat
+# 2), a replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but the final one.
+# (The session that made results/<env>/ also passed κ = 10, since then the preset's.) If a
+# batch-64 run dies before its first metrics line (the XLA compile error of README's Known
+# problems, so far in every H100 loan), it is relaunched once with batch 16.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
@@ -54,8 +54,9 @@ copy() {  # the metrics of every run so far, and the end of its log
 
 watch() {  # relaunch a batch-64 run once with batch 16 if it died before its first metrics line
   for spec in $RUNS; do
-    run=$(cat $ROOT/$(name_of "$spec").current)
-    if [ "$run" = "$(name_of "$spec")_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
+    name=$(name_of "$spec")
+    run=$(cat $ROOT/$name.current)
+    if [ "$run" = "${name}_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
       && [ ! -s $ROOT/$run/metrics.jsonl ]; then
       echo "!! $run died early:"; grep -m3 -i "error" $ROOT/$run.log
       launch $spec 16
