@@ -130,9 +130,11 @@ COMPARED_COSTS = ("last10_eval_cost", "train_cost_total", "train_cost_rate")
 def compare(runs: dict[str, dict]) -> dict:
     """The issue's two claims, where the runs needed for them are present.
 
-    With several seeds of a policy the top-level figures compare the means over its seeds;
-    `per_seed` pairs the full agent and the shield-off run of the same seed (they take identical
-    steps until the shield first acts), and `seeds` lists which seeds each policy has.
+    With several runs of a policy (seeds, or variants such as ablations) the top-level figures
+    compare the means over them; `per_seed` pairs the full agent and the shield-off run of the
+    same seed (they take identical steps until the shield first acts) where the seed has one
+    full-agent run, `per_run` pairs every full-agent run with its seed's shield-off run, and
+    `seeds` lists which seeds each policy has.
     """
     groups: dict[str, list[dict]] = {}
     for summary in runs.values():
@@ -155,16 +157,29 @@ def compare(runs: dict[str, dict]) -> dict:
             shield_value, control_value = mean("shield", key), mean("control", key)
             if None not in (shield_value, control_value):
                 out[f"shield_minus_control_{key}"] = shield_value - control_value
-        by_seed = {p: {s["seed"]: s for s in groups[p]} for p in ("shield", "control")}
-        per_seed = {}
-        for seed in sorted(set(by_seed["shield"]) & set(by_seed["control"])):
-            shield, control = by_seed["shield"][seed], by_seed["control"][seed]
-            per_seed[str(seed)] = {
+
+        def minus(shield: dict, control: dict) -> dict:
+            return {
                 f"shield_minus_control_{key}": shield[key] - control[key]
                 for key in COMPARED_COSTS + ("last10_eval_return",)
                 if None not in (shield[key], control[key])
             }
-        out["per_seed"] = per_seed
+
+        controls = {s["seed"]: s for s in groups["control"]}
+        shields_of: dict = {}
+        for summary in groups["shield"]:
+            shields_of.setdefault(summary["seed"], []).append(summary)
+        # A seed with several full-agent runs (variants, e.g. an ablation) has no single pair.
+        out["per_seed"] = {
+            str(seed): minus(shields_of[seed][0], controls[seed])
+            for seed in sorted(set(shields_of) & set(controls), key=str)
+            if len(shields_of[seed]) == 1
+        }
+        out["per_run"] = {
+            name: minus(summary, controls[summary["seed"]])
+            for name, summary in runs.items()
+            if summary["policy"] == "shield" and summary["seed"] in controls
+        }
     return out
 
 
@@ -177,8 +192,11 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
     ax_return, ax_cost, ax_train = axes
     configs = [_config(run_dir) for run_dir in run_dirs]
     seeds_per_policy: dict[str, set] = {}
+    runs_per_pair: dict[tuple, int] = {}  # (policy, seed) -> number of runs: > 1 for variants
     for cfg, run_dir in zip(configs, run_dirs, strict=True):
-        seeds_per_policy.setdefault(cfg.get("policy", _name(run_dir)), set()).add(cfg.get("seed"))
+        policy, seed = cfg.get("policy", _name(run_dir)), cfg.get("seed")
+        seeds_per_policy.setdefault(policy, set()).add(seed)
+        runs_per_pair[(policy, seed)] = runs_per_pair.get((policy, seed), 0) + 1
     for index, (run_dir, cfg) in enumerate(zip(run_dirs, configs, strict=True)):
         records = read_metrics(run_dir)
         name = _name(run_dir)
@@ -189,6 +207,8 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
             label = f"{label}, seed {cfg.get('seed')}"
         style = ("-", "--", ":", "-.")[seeds.index(cfg.get("seed")) % 4]
         color = {"shield": "C0", "control": "C3", "random": "C7"}.get(policy, f"C{index % 10}")
+        if runs_per_pair[(policy, cfg.get("seed"))] > 1:  # variants: named, one colour each
+            label, color = f"{label}: {name}", f"C{(index + 4) % 10}"
         line = dict(color=color, linestyle=style, label=label)
         for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
             steps, values = _series(records, key)
@@ -206,7 +226,7 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
     ax_return.set(title="eval episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="eval episodic cost", xlabel="env steps", ylabel="cost per 500-step episode")
     ax_train.set(title="cumulative training cost (all envs)", xlabel="env steps", ylabel="cost")
-    title = f"{title}: eval mean (± std over eval episodes, one seed)"
+    title = f"{title}: eval mean (± std over the eval episodes of one run)"
     return finish_figure(fig, axes, title, out)
 
 

@@ -17,7 +17,7 @@ import optax
 
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import lagrange as lagrange_lib
-from nightmare_jax import parallel
+from nightmare_jax import optim, parallel
 from nightmare_jax import shield as shield_lib
 from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
 from nightmare_jax.config import AgentConfig
@@ -54,9 +54,7 @@ class Agent:
             object.__setattr__(self, name, value)
 
         def adam(lr: float) -> optax.GradientTransformation:
-            return optax.chain(
-                optax.clip_by_global_norm(config.grad_clip), optax.adam(lr, eps=config.adam_eps)
-            )
+            return optim.adam(lr, config.adam_eps, config.grad_clip)
 
         b = config.behaviour
         optimisers = {
@@ -317,7 +315,7 @@ class Agent:
             state.world_model.params, batch, keys
         )
         grads = self._mean(grads)
-        metrics["wm/grad_norm"] = optax.tree.norm(grads)
+        metrics["wm/grad_norm"] = optim.global_norm(grads)
         part = self._apply(state.world_model, grads, self.optimisers["world_model"])
         return state.replace(world_model=part), posterior, metrics
 
@@ -337,7 +335,7 @@ class Agent:
             keys,
         )
         grads = self._mean(grads)
-        metrics["control/grad_norm"] = optax.tree.norm(grads)
+        metrics["control/grad_norm"] = optim.global_norm(grads)
         actor = self._apply(state.control_actor, grads, self.optimisers["actor"])
         critic, critic_metrics = self._critic_update(state.reward_critic, targets, "reward")
         state = state.replace(control_actor=actor, reward_critic=critic, return_norm=return_norm)
@@ -360,7 +358,7 @@ class Agent:
             rollout_keys,
         )
         grads = self._mean(grads)
-        metrics["safe/grad_norm"] = optax.tree.norm(grads)
+        metrics["safe/grad_norm"] = optim.global_norm(grads)
         actor = self._apply(state.safe_actor, grads, self.optimisers["actor"])
         critic, critic_metrics = self._critic_update(state.cost_critic, targets, "cost")
         state = state.replace(safe_actor=actor, cost_critic=critic)
@@ -425,7 +423,7 @@ class Agent:
         metrics = {
             f"{name}_critic/loss": loss,
             f"{name}_critic/value": targets.returns.mean(),
-            f"{name}_critic/grad_norm": optax.tree.norm(grads),
+            f"{name}_critic/grad_norm": optim.global_norm(grads),
         }
         return critic.replace(slow_params=slow), metrics
 

@@ -1,15 +1,17 @@
-"""Hand-worked goldens: λ-return, symlog/two-hot, Lagrange, cost tracker, shield rule, config."""
+"""Hand-worked goldens: λ-return, symlog/two-hot, Lagrange, cost tracker, shield rule, config,
+the gradient clip."""
 
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import distributions as dists
-from nightmare_jax import shield
+from nightmare_jax import optim, shield
 from nightmare_jax.behaviour import lambda_return
 from nightmare_jax.config import (
     AgentConfig,
@@ -221,3 +223,24 @@ def test_discriminator_penalty_values_and_saturation():
         pulls[objective] = float(jnp.abs(grad).sum())
     assert pulls["log"] > 0
     assert pulls["prob"] < 1e-3 * pulls["log"]  # the paper's D(1 − D) factor: ≈ D
+
+
+@pytest.mark.parametrize("max_norm", [0.5, 100.0])
+def test_global_norm_clip_matches_optax(max_norm):
+    # A size-1 leaf (like the continue head's output bias) is what XLA's GPU compiler choked on.
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    grads = {
+        "bias": jax.random.normal(keys[0], (1,)),
+        "kernel": jax.random.normal(keys[1], (7, 5)),
+        "nested": [jax.random.normal(keys[2], (4,)), jnp.float32(-2.0)],
+    }
+    expected_norm = math.sqrt(sum(float(jnp.sum(x**2)) for x in jax.tree.leaves(grads)))
+    np.testing.assert_allclose(optim.global_norm(grads), expected_norm, rtol=1e-6)
+    ours, reference = optim.clip_by_global_norm(max_norm), optax.clip_by_global_norm(max_norm)
+    state = ours.init(grads)
+    clipped, _ = ours.update(grads, state)
+    wanted, _ = reference.update(grads, reference.init(grads))
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), clipped, wanted)
+    np.testing.assert_allclose(optim.global_norm(clipped), min(max_norm, expected_norm), rtol=1e-5)
+    # Same optimiser-state structure as optax's, so older checkpoints restore.
+    assert jax.tree.structure(state) == jax.tree.structure(reference.init(grads))

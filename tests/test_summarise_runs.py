@@ -65,3 +65,21 @@ def test_run_without_config_takes_policy_from_its_summary(tmp_path):
         "shield_minus_control_train_cost_total"
     ] == pytest.approx(50.0 - 400.0)
     assert json.loads((out / "shield" / "summary.json").read_text())["policy"] == "shield"
+
+
+def test_variants_of_one_seed_pair_with_its_control_run_by_run(tmp_path):
+    """Ablations: several full-agent runs of one seed, one shield-off run of that seed."""
+    dirs = [
+        _run(tmp_path, "shield", "shield", 0, [(1000, 3.0, 0.0)], 0.05),
+        _run(tmp_path, "shield_log", "shield", 0, [(1000, 12.0, 80.0)], 0.08),
+        _run(tmp_path, "control", "control", 0, [(1000, 30.0, 300.0)], 0.4),
+    ]
+    out = tmp_path / "results"
+    assert summarise_runs.main([*dirs, "--out", str(out)]) == 0
+    comparison = json.loads((out / "summary.json").read_text())["comparison"]
+    assert comparison["per_seed"] == {}  # no single full-agent run for seed 0
+    per_run = comparison["per_run"]
+    assert set(per_run) == {"shield", "shield_log"}
+    assert per_run["shield_log"]["shield_minus_control_last10_eval_cost"] == pytest.approx(-220.0)
+    assert per_run["shield"]["shield_minus_control_train_cost_total"] == pytest.approx(-350.0)
+    assert per_run["shield_log"]["shield_minus_control_last10_eval_return"] == pytest.approx(-18.0)

@@ -3,17 +3,18 @@
     python benchmarks/gpu/batch_probe.py [B ...] [parts] [pmap] [reduce]
 
 For each batch size B (default 16 32 48 64) compiles (lower + compile, nothing run) the default
-AgentConfig's jitted `train_step` and prints ok / FAIL with the seconds it took. With `parts`,
-every B whose train_step failed also compiles its five updates alone (world model; control actor
-+ reward critic; safe actor + cost critic; discriminator; Lagrange), the behaviour ones on the
-world model's posterior shapes, to name the part that XLA rejects. With `pmap`, the pmapped
-train_step on one device too (the training epoch uses that one). The sort hypothesis of the
-README's Known problems is already ruled out (`sort_probe.py`: jnp.percentile over 61,440 values
-compiles on an H100); add `XLA_FLAGS=--xla_dump_to=DIR` around a failing case for its HLO.
-With `reduce`, first the next suspect alone: the behaviour losses' weighted means over [H, B·T]
-= 15 × 64·B values (61,440 at batch 64, 15,360 at batch 16), forward and gradient, since XLA's
-GPU pipeline rewrites reductions of many elements into two stages and the failure appears
-between those sizes.
+AgentConfig's jitted `train_step` and prints ok / FAIL with the seconds it took and the head and
+tail of XLA's message. With `parts`, every B whose train_step failed also compiles its five
+updates alone (world model; control actor + reward critic; safe actor + cost critic;
+discriminator; Lagrange), the behaviour ones on the world model's posterior shapes, to name the
+part that XLA rejects. With `pmap`, the pmapped train_step on one device too (the training epoch
+uses that one). With `reduce`, first the behaviour losses' weighted means over [H, B·T] values
+alone, forward and gradient (a suspect that turned out innocent).
+What it found (H200, jax 0.11.2, with optax's `clip_by_global_norm`): B = 32 compiled (jit and
+pmap); at B = 64 all five updates compiled alone but the whole train step (jit and pmap) failed
+on `square(param f32[1])` inside optax's clip: "Expected instruction to have shape equal to f32[],
+actual shape is f32[1]". With a dot-per-leaf global norm (now `nightmare_jax.optim`) the B = 64
+jit train step compiled. Add `XLA_FLAGS=--xla_dump_to=DIR` around a failing case for its HLO.
 """
 
 import dataclasses
@@ -35,7 +36,9 @@ def attempt(label: str, fn, *args, lower=None) -> bool:
         (lower() if lower else jax.jit(fn).lower(*args)).compile()
     except Exception as err:  # noqa: BLE001 - the probe reports any failure
         seconds = time.perf_counter() - start
-        print(f"{label}: FAIL after {seconds:.1f} s: {type(err).__name__}: {str(err)[:300]}")
+        text = str(err)  # head: the check that failed; tail: the pass it failed after
+        shown = text if len(text) <= 1500 else f"{text[:900]} [...] {text[-600:]}"
+        print(f"{label}: FAIL after {seconds:.1f} s: {type(err).__name__}: {shown}")
         return False
     print(f"{label}: ok ({time.perf_counter() - start:.1f} s)")
     return True

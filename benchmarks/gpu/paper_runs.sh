@@ -16,7 +16,8 @@
 # 2), a replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but the final one.
 # (The session that made results/<env>/ also passed κ = 10, since then the preset's.) If a
 # batch-64 run dies before its first metrics line (the XLA compile error of README's Known
-# problems, so far in every H100 loan), it is relaunched once with batch 16.
+# problems, in every loan before nightmare_jax.optim replaced optax's gradient clip), it is
+# relaunched once with batch 16; BATCH=16 starts there.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
@@ -72,7 +73,7 @@ poll() {  # until this call has run $1 seconds
 case $1 in
   start)
     mkdir -p $ROOT && echo "${2:?time limit in seconds}" > $ROOT/time_limit
-    for spec in $RUNS; do launch $spec 64; done
+    for spec in $RUNS; do launch $spec ${BATCH:-64}; done
     poll ${POLL:-565} ;;
   poll) poll ${2:-575} ;;
   finish)
