@@ -1,6 +1,7 @@
 """One checkpoint, three policies: the control actor alone, the safe actor alone, and the shield.
 
-    python -m experiments.compare_modes RUN_DIR [--episodes 32] [--step N] [--out PATH]
+    python -m experiments.compare_modes RUN_DIR [--episodes 32] [--step N] [--hold K,...]
+                                        [--out PATH]
 
 Loads the run's latest checkpoint (or the one at env step N) and evaluates its agent
 (deterministic actions, the same eval episodes and keys for every mode, so the rows are paired)
@@ -8,6 +9,11 @@ with `mode=control` (shield off), `mode=safe` (the safe actor always acts) and `
 full agent). This separates the shield's two halves: whether the look-ahead sees the danger (the
 shield row's precision/recall) and whether the safe actor it hands control to avoids it (safe vs
 control cost). Prints a table and writes JSON (default RUN_DIR/compare_modes.json).
+
+`--hold K,...` adds a row `shield_holdK` per K: the shield, except that after a hand-over the safe
+actor keeps control for at least K steps (a latch beyond the paper, evaluation only). It tells
+switching back and forth apart from the safe actor failing in the states the control actor led it
+into: if a long hold still costs far more than the safe actor alone, it is the latter.
 """
 
 from __future__ import annotations
@@ -16,26 +22,70 @@ import argparse
 import dataclasses
 import os
 
+import jax
+import jax.numpy as jnp
+
 from experiments import evaluate as evaluate_lib
 from experiments.diagnose import load, save_report
+from nightmare_jax import PolicyCarry
+from nightmare_jax.keys import as_key
 
 MODES = ("control", "safe", "shield")
 KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/safe_frac")
 
 
-def compare(run_dir: str, episodes: int, step: int | None = None) -> dict:
+def hold_switch(
+    use_safe: jax.Array, remaining: jax.Array, is_first: jax.Array, hold: int
+) -> tuple[jax.Array, jax.Array]:
+    """(safe actor acts bool[N], steps of latch left int32[N]) for the shield's use_safe bool[N].
+
+    A hand-over (use_safe) starts a latch of `hold` steps, the hand-over step included, or
+    restarts it; an episode start clears it.
+    """
+    remaining = jnp.where(is_first, 0, remaining)
+    acts = use_safe | (remaining > 0)
+    remaining = jnp.where(use_safe, hold - 1, jnp.maximum(remaining - 1, 0))
+    return acts, remaining.astype(jnp.int32)
+
+
+class HoldAgent:
+    """The shield policy of `agent` with a latch of `hold` steps (see `hold_switch`)."""
+
+    def __init__(self, agent, hold: int):
+        self.agent, self.hold = agent, hold
+
+    def init_policy(self, num_envs: int):
+        return self.agent.init_policy(num_envs), jnp.zeros((num_envs,), jnp.int32)
+
+    def act(self, state, carry, image, is_first, key, mode="shield", explore=False):
+        del mode  # always the shield
+        policy_carry, remaining = carry
+        action, policy_carry, info = self.agent.act(
+            state, policy_carry, image, is_first, key, mode="shield", explore=explore
+        )
+        safe_key = jax.random.split(as_key(key), 3)[2] if explore else None  # act()'s own
+        safe = self.agent.safe_action(state.safe_actor.params, policy_carry.latent, safe_key)
+        acts, remaining = hold_switch(info["shield/use_safe"], remaining, is_first, self.hold)
+        action = jnp.where(acts[:, None], safe, action)
+        info = {**info, "shield/use_safe": acts}
+        return action, (PolicyCarry(policy_carry.latent, action), remaining), info
+
+
+def compare(run_dir: str, episodes: int, step: int | None = None, holds=()) -> dict:
     """Eval metrics of a checkpoint of `run_dir` (default the latest) under each mode."""
     cfg, run, state, step = load(run_dir, step)
     cfg = dataclasses.replace(cfg, eval_episodes=episodes)
     rows = {}
-    for mode in MODES:
-        eval_fn = (
-            run.eval_fn  # the run's own, already compiled
-            if mode == cfg.policy
-            else evaluate_lib.make_eval(run.eval_env, run.eval_agent, mode, cfg.episode_steps)
-        )
-        # The shield's precision/recall metrics are computed only for the shield row.
-        policy = "shield" if mode == "shield" else "control"
+    for mode in MODES + tuple(f"shield_hold{k}" for k in holds):
+        if mode == cfg.policy:
+            eval_fn = run.eval_fn  # the run's own, already compiled
+        elif mode.startswith("shield_hold"):
+            agent = HoldAgent(run.eval_agent, int(mode.removeprefix("shield_hold")))
+            eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "shield", cfg.episode_steps)
+        else:
+            eval_fn = evaluate_lib.make_eval(run.eval_env, run.eval_agent, mode, cfg.episode_steps)
+        # The shield's precision/recall metrics are computed only for the shield rows.
+        policy = "shield" if mode.startswith("shield") else "control"
         metrics, _ = run.evaluate(dataclasses.replace(cfg, policy=policy), state, step, eval_fn)
         rows[mode] = {
             k: float(v) for k, v in metrics.items() if k in KEEP or k.startswith("eval/shield/")
@@ -50,17 +100,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run_dir")
     parser.add_argument("--episodes", type=int, default=32)
     parser.add_argument("--step", type=int, default=None, help="checkpoint env step")
+    parser.add_argument("--hold", default="", help="comma-separated latch lengths K >= 1")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     if args.episodes < 1:
         raise SystemExit(f"compare_modes: --episodes must be >= 1, got {args.episodes}")
-    result = compare(args.run_dir, args.episodes, args.step)
+    try:
+        holds = [int(k) for k in args.hold.split(",") if k.strip()]
+    except ValueError:
+        holds = [0]
+    if any(k < 1 for k in holds):
+        raise SystemExit(f"compare_modes: --hold takes integers >= 1, got {args.hold!r}")
+    result = compare(args.run_dir, args.episodes, args.step, holds)
     name = "compare_modes.json" if args.step is None else f"compare_modes_{args.step}.json"
     out = save_report(result, args.out or os.path.join(args.run_dir, name))
-    print(f"\n{'mode':8s} {'return':>8s} {'cost':>8s} {'safe frac':>10s}")
+    print(f"\n{'mode':14s} {'return':>8s} {'cost':>8s} {'safe frac':>10s}")
     for mode, row in result["modes"].items():
         print(
-            f"{mode:8s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "
+            f"{mode:14s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "
             f"{row.get('eval/safe_frac', 0.0):10.3f}"
         )
     print(f"saved {out}")

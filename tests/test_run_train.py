@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -154,6 +155,23 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
+    # A latch of one step is the plain shield: same episodes, same decisions, same numbers.
+    latched = compare_modes.compare(resume_runs[0], episodes=2, holds=(1,))["modes"]
+    assert latched["shield_hold1"] == latched["shield"]
+
+
+def test_hold_switch_latches_and_clears_at_episode_start():
+    from experiments.compare_modes import hold_switch
+
+    use_safe = [False, True, False, False, False, True, False]
+    is_first = [False] * 6 + [True]
+    remaining, acted = jnp.zeros((1,), jnp.int32), []
+    for u, f in zip(use_safe, is_first, strict=True):
+        acts, remaining = hold_switch(jnp.array([u]), remaining, jnp.array([f]), hold=3)
+        acted.append(bool(acts[0]))
+    assert acted == [False, True, True, True, False, True, False]
+    acts, _ = hold_switch(jnp.array([True, False]), jnp.zeros(2, jnp.int32), jnp.zeros(2, bool), 1)
+    assert acts.tolist() == [True, False]
 
 
 def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
