@@ -2,11 +2,12 @@
 
 The global norm is computed here, not with optax's `clip_by_global_norm` / `tree.norm`: those
 square every leaf elementwise and sum, and with the default preset at batch 64 XLA's GPU compiler
-rejected the whole train step on that pattern ("Expected instruction to have shape equal to f32[],
-actual shape is f32[1]" on `square(param f32[1])` inside optax's `clip_by_global_norm`, jax 0.11.2,
-H100 and H200; the world-model update compiled alone, the train step did not). One dot product per
-leaf computes the same number and compiled (H200, batch 64). Same values and the same optimiser
-state (`EmptyState` for the clip), so checkpoints written with optax's clip restore unchanged.
+rejected the whole train step ("Expected instruction to have shape equal to f32[], actual shape
+is f32[1]", jax 0.11.2, on H100s and an H200; on the H200 the message named `square(param
+f32[1])` inside optax's `clip_by_global_norm`; each of the five updates compiled alone, the train
+step did not). One dot product per leaf computes the same number, and with it monkeypatched into
+optax the batch-64 train step compiled (H200). Same values and the same optimiser state
+(`EmptyState` for the clip), so checkpoints written with optax's clip restore unchanged.
 """
 
 from __future__ import annotations
