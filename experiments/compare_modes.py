@@ -28,7 +28,6 @@ import jax.numpy as jnp
 from experiments import evaluate as evaluate_lib
 from experiments.diagnose import load, save_report
 from nightmare_jax import PolicyCarry
-from nightmare_jax.keys import as_key
 
 MODES = ("control", "safe", "shield")
 KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/safe_frac")
@@ -63,10 +62,8 @@ class HoldAgent:
         action, policy_carry, info = self.agent.act(
             state, policy_carry, image, is_first, key, mode="shield", explore=explore
         )
-        safe_key = jax.random.split(as_key(key), 3)[2] if explore else None  # act()'s own
-        safe = self.agent.safe_action(state.safe_actor.params, policy_carry.latent, safe_key)
         acts, remaining = hold_switch(info["shield/use_safe"], remaining, is_first, self.hold)
-        action = jnp.where(acts[:, None], safe, action)
+        action = jnp.where(acts[:, None], info["shield/safe_action"], action)
         info = {**info, "shield/use_safe": acts}
         return action, (PolicyCarry(policy_carry.latent, action), remaining), info
 

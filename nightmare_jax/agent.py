@@ -220,6 +220,7 @@ class Agent:
             "shield/use_safe": use_safe,
             "shield/cost_sum": result.cost_sum,
             "shield/predicted_costs": result.predicted_costs,
+            "shield/safe_action": safe,  # what the safe actor would do, whichever acted
         }
         return action, PolicyCarry(latent, action), info
 

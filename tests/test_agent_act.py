@@ -84,6 +84,7 @@ def test_act_eval_shape_all_modes(agent, state):
         assert info["shield/use_safe"].shape == (N,) and info["shield/use_safe"].dtype == bool
         assert info["shield/cost_sum"].shape == (N,)
         assert info["shield/predicted_costs"].shape == (N, H + 1)
+        assert info["shield/safe_action"].shape == (N, A)
 
 
 @pytest.mark.parametrize("factor, expect_safe", [(0.98, False), (1.02, True)])
@@ -111,6 +112,7 @@ def test_shield_switches_exactly_above_threshold(agent, state, act, pieces, fact
     np.testing.assert_allclose(action, expected, rtol=1e-6, atol=1e-6)
     assert not np.allclose(safe, result.control_action)
     np.testing.assert_allclose(new_carry.prev_action, action)
+    np.testing.assert_allclose(info["shield/safe_action"], safe, rtol=1e-6, atol=1e-6)
 
 
 def test_lookahead_scan_equals_python_loop(agent, state, pieces):
