@@ -13,6 +13,7 @@ import functools
 import json
 import math
 import os
+import sys
 import time
 
 import jax
@@ -300,9 +301,18 @@ def summarise_run(cfg: config_lib.RunConfig, wall: float, last_eval: dict | None
 
 def write_artifacts(cfg: config_lib.RunConfig, run: Run, state, recording) -> None:
     """Learning curves (PNG) and, if enabled, the world-model video (GIF) of the last eval."""
-    from experiments import plot, video
+    from experiments import video
 
-    plot.plot_runs([cfg.logdir], os.path.join(cfg.logdir, "curves.png"))
+    try:
+        from experiments import plot
+    except ImportError as err:  # e.g. the offline GPU image, which lacks matplotlib
+        print(
+            f"train: no curves.png ({err}); draw it later with "
+            f"`python -m experiments.plot {cfg.logdir}` or experiments.summarise_runs",
+            file=sys.stderr,
+        )
+    else:
+        plot.plot_runs([cfg.logdir], os.path.join(cfg.logdir, "curves.png"))
     if cfg.video and cfg.policy != "random" and recording is not None:
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
         path = os.path.join(cfg.logdir, "agent.gif")

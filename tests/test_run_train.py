@@ -194,3 +194,26 @@ def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
     ckpt.close()
     with pytest.raises(config.ConfigError, match="time_limit"):
         config.compose([*args, "time_limit=-1"])
+
+
+def test_probe_safety_replays_the_eval_episodes(resume_runs):
+    import dataclasses
+
+    from experiments import diagnose, probe_safety
+    from experiments import evaluate as evaluate_lib
+
+    # Same keys as the eval: the probe's real episodes are the eval's (cost per episode).
+    report = probe_safety.probe(resume_runs[0], modes=("safe",), rounds=1)
+    safe = report["modes"]["safe"]
+    cfg, run, state, step = diagnose.load(resume_runs[0])
+    fn = evaluate_lib.make_eval(run.eval_env, run.eval_agent, "safe", cfg.episode_steps)
+    cfg = dataclasses.replace(cfg, eval_episodes=cfg.eval_envs, policy="control")
+    evaluated, _ = run.evaluate(cfg, state, step, fn)
+    assert report["episodes_per_mode"] == cfg.eval_envs
+    assert safe["episode_cost"] == pytest.approx(evaluated["eval/cost"], abs=1e-5)
+    for question in probe_safety.QUESTIONS:
+        fit = safe[question]
+        assert np.isfinite(fit["mae"]) and fit["real_mean"] >= 0.0, question
+    assert 0.0 < report["critic_cut_weight"] < 1.0
+    with pytest.raises(SystemExit, match="--modes"):
+        probe_safety.main([resume_runs[0], "--modes", "nope"])

@@ -1,0 +1,16 @@
+# Fill .whl/ with what the offline GPU image lacks, for benchmarks/gpu/setup.sh: the shared
+# ../shared/tools/device_wheels.sh list (mujoco, mjx, distrax, hydra, ...) plus our own runtime
+# packages the image does not have (tensorboardX, protobuf, tqdm, imageio, pillow), at the local
+# virtualenv's versions. matplotlib is left out and mujoco-studio-wasm dropped so that the working
+# tree and .whl/ stay under the device tool's 64 MiB: training on the GPU then skips curves.png
+# (make it here from the copied metrics with experiments.plot or experiments.summarise_runs).
+set -euo pipefail
+VENV=${VENV:-.venv}
+extra=()
+for n in tensorboardX protobuf tqdm imageio pillow; do
+  v=$("$VENV/bin/python" -m pip show "$n" 2>/dev/null | awk '/^Version:/{print $2}') || true
+  [ -n "${v:-}" ] && extra+=("$n==$v")
+done
+bash ../shared/tools/device_wheels.sh "${extra[@]}" > /dev/null
+rm -f .whl/mujoco_studio_wasm-*.whl .whl/matplotlib-*.whl
+du -sh .whl
