@@ -22,6 +22,8 @@ H = the imagination horizon and costs summed over t+1 … t+H:
 4. `critic`: the cost critic (slow copy, the bootstrap the actor sees) at the posterior vs the
    real discounted cost-to-go Σ_k γ^k c_{t+1+k}, over the first half of each episode only; the
    episode's end cuts off at most a share γ^(T/2) of the discount weight (`critic_cut_weight`).
+   The cost critic values the safe actor's policy: like for like in `safe` mode only; in the
+   other modes it says what the safe actor would incur from there, against what was incurred.
 
 Each is reported as predicted mean vs real mean, correlation and MAE. Prints a table and writes
 JSON (default RUN_DIR/probe_safety.json).
