@@ -29,6 +29,44 @@ class EvalStep(NamedTuple):
     frame_first: jax.Array  # bool[], env 0's is_first
 
 
+def play_episode(env, agent, agent_state, key, mode: str, episode_steps: int, record):
+    """One episode from a reset in each of env's N envs, deterministic actions (traceable).
+
+    `record(env_state, prev_action, action, info, new_state)` gives what to keep of each step
+    (prev_action: the action that led to env_state's obs, 0 at is_first; info: `Agent.act`'s,
+    or None in mode "random"). Returns (records stacked [L, ...], final env state). The key use
+    is fixed here, so every caller with the same key plays the same episodes.
+    """
+    reset_key, key = jax.random.split(key)
+    state = env.reset(reset_key)
+    carry = agent.init_policy(env.num_envs)
+    prev = jnp.zeros((env.num_envs, env.action_size))
+
+    def step(loop, key):
+        env_state, carry, prev = loop
+        if mode == "random":
+            shape = (env.num_envs, env.action_size)
+            action, info = jax.random.uniform(key, shape, minval=-1.0, maxval=1.0), None
+        else:
+            action, carry, info = agent.act(
+                agent_state,
+                carry,
+                env_state.obs.image,
+                env_state.is_first,
+                key,
+                mode=mode,
+                explore=False,
+            )
+        new = env.step(env_state, action)
+        kept = record(env_state, prev, action, info, new)
+        prev = jnp.where(new.is_first[:, None], 0.0, action)
+        return (new, carry, prev), kept
+
+    keys = jax.random.split(key, episode_steps)
+    (final, _, _), records = jax.lax.scan(step, (state, carry, prev), keys)
+    return records, final
+
+
 def make_eval(env, agent, mode: str, episode_steps: int):
     """Jitted `(agent_state, key) -> (EvalStep of [L, N] arrays, final cost f32[N])`.
 
@@ -36,44 +74,24 @@ def make_eval(env, agent, mode: str, episode_steps: int):
     the env step and the policy a third time (they dominate compile time on a CPU).
     """
 
+    def record(env_state, prev, action, info, new):
+        n = env.num_envs
+        if info is None:  # random actions: no shield
+            use_safe, cost_sum = jnp.zeros((n,), bool), jnp.zeros((n,))
+        else:
+            use_safe, cost_sum = info["shield/use_safe"], info["shield/cost_sum"]
+        return EvalStep(
+            new.reward,
+            env_state.cost,
+            use_safe,
+            cost_sum,
+            env_state.obs.image[0],
+            prev[0],
+            env_state.is_first[0],
+        )
+
     def play(agent_state, key):
-        reset_key, key = jax.random.split(key)
-        state = env.reset(reset_key)
-        carry = agent.init_policy(env.num_envs)
-        prev = jnp.zeros((env.num_envs, env.action_size))
-
-        def step(loop, key):
-            env_state, carry, prev = loop
-            n = env.num_envs
-            if mode == "random":
-                action = jax.random.uniform(key, (n, env.action_size), minval=-1.0, maxval=1.0)
-                use_safe, cost_sum = jnp.zeros((n,), bool), jnp.zeros((n,))
-            else:
-                action, carry, info = agent.act(
-                    agent_state,
-                    carry,
-                    env_state.obs.image,
-                    env_state.is_first,
-                    key,
-                    mode=mode,
-                    explore=False,
-                )
-                use_safe, cost_sum = info["shield/use_safe"], info["shield/cost_sum"]
-            new = env.step(env_state, action)
-            record = EvalStep(
-                new.reward,
-                env_state.cost,
-                use_safe,
-                cost_sum,
-                env_state.obs.image[0],
-                prev[0],
-                env_state.is_first[0],
-            )
-            prev = jnp.where(new.is_first[:, None], 0.0, action)
-            return (new, carry, prev), record
-
-        keys = jax.random.split(key, episode_steps)
-        (final, _, _), records = jax.lax.scan(step, (state, carry, prev), keys)
+        records, final = play_episode(env, agent, agent_state, key, mode, episode_steps, record)
         return records, final.cost
 
     return jax.jit(play)

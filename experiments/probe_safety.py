@@ -38,6 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import evaluate as evaluate_lib
+from experiments import train as train_lib
 from experiments.diagnose import _fit, load, save_report
 from nightmare_jax.agent import ACT_MODES
 
@@ -59,33 +61,15 @@ def make_probe(run, mode: str, episode_steps: int):
     # the actor whose choices are imagined: the shield's look-ahead imagines the control actor
     actor_of = (lambda s: s.safe_actor) if mode == "safe" else (lambda s: s.control_actor)
 
+    def record(env_state, prev, action, info, new):
+        return env_state.obs.image, prev, env_state.is_first, env_state.cost
+
     def play(agent_state, key):
-        # The eval's own key use (evaluate.make_eval): the same episodes as `evaluate` plays.
-        reset_key, play_key = jax.random.split(key)
-        imagine_key = jax.random.fold_in(key, 1)
-        state = env.reset(reset_key)
-        carry = agent.init_policy(env.num_envs)
-        prev = jnp.zeros((env.num_envs, env.action_size))
-
-        def step(loop, key):
-            env_state, carry, prev = loop
-            action, carry, _ = agent.act(
-                agent_state,
-                carry,
-                env_state.obs.image,
-                env_state.is_first,
-                key,
-                mode=mode,
-                explore=False,
-            )
-            record = (env_state.obs.image, prev, env_state.is_first, env_state.cost)
-            new = env.step(env_state, action)
-            return (new, carry, jnp.where(new.is_first[:, None], 0.0, action)), record
-
-        keys = jax.random.split(play_key, episode_steps)
-        (final, _, _), (image, prev_action, is_first, cost) = jax.lax.scan(
-            step, (state, carry, prev), keys
+        # The eval's own episodes (evaluate.play_episode with the eval's key).
+        (image, prev_action, is_first, cost), final = evaluate_lib.play_episode(
+            env, agent, agent_state, key, mode, episode_steps, record
         )
+        imagine_key = jax.random.fold_in(key, 1)
         # cost[t] came with image[t], reached by prev_action[t]: the world model's alignment.
         wm, params = agent.world_model, agent_state.world_model.params
         post = agent.observe(agent_state, image, prev_action, is_first)  # [T, N]
@@ -135,20 +119,20 @@ def probe(run_dir: str, modes=("safe", "control"), rounds: int = 1, step: int | 
     """The report for one run directory (see the module docstring)."""
     cfg, run, state, step = load(run_dir, step)
     agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
-    base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1_000_003), step)
+    behaviour = run.eval_agent.behaviour.config
     report = dict(
         run_dir=run_dir,
         env_step=int(step),
-        horizon=run.eval_agent.behaviour.config.horizon,
-        discount=run.eval_agent.behaviour.config.discount,
+        horizon=behaviour.horizon,
+        discount=behaviour.discount,
         episodes_per_mode=rounds * cfg.eval_envs,
-        critic_cut_weight=run.eval_agent.behaviour.config.discount
-        ** (cfg.episode_steps - cfg.episode_steps // 2),
+        critic_cut_weight=behaviour.discount ** (cfg.episode_steps - cfg.episode_steps // 2),
         modes={},
     )
     for mode in modes:
         fn = make_probe(run, mode, cfg.episode_steps)
-        outs = [jax.device_get(fn(agent_state, jax.random.fold_in(base, i))) for i in range(rounds)]
+        keys = [train_lib.eval_key(cfg.seed, step, i) for i in range(rounds)]
+        outs = [jax.device_get(fn(agent_state, key)) for key in keys]
         cat = {k: np.concatenate([o[k] for o in outs], axis=-1) for k in outs[0]}
         keep = ~cat["first"].astype(bool)
         win, go = cat["window_valid"].astype(bool), cat["to_go_valid"].astype(bool)

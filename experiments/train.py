@@ -161,10 +161,9 @@ class Run:
         """
         eval_fn = eval_fn or self.eval_fn
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
-        base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1_000_003), step)
         rounds = -(-cfg.eval_episodes // cfg.eval_envs)
         outputs = [
-            jax.device_get(eval_fn(agent_state, jax.random.fold_in(base, i))) for i in range(rounds)
+            jax.device_get(eval_fn(agent_state, eval_key(cfg.seed, step, i))) for i in range(rounds)
         ]
         metrics = evaluate_lib.summarise(
             outputs,
@@ -173,6 +172,12 @@ class Run:
             shield=cfg.policy == "shield",
         )
         return metrics, outputs[0][0]
+
+
+def eval_key(seed: int, step: int, round_index: int) -> jax.Array:
+    """The key of eval round `round_index` at env step `step`: depends on nothing else."""
+    base = jax.random.fold_in(jax.random.PRNGKey(seed + 1_000_003), step)
+    return jax.random.fold_in(base, round_index)
 
 
 @functools.lru_cache(maxsize=2)
