@@ -46,6 +46,7 @@ LABELS = {
     "control": "shield off (control actor)",
     "random": "uniform random",
 }
+VARIANT_COLOURS = tuple(f"C{i}" for i in range(10) if i != 7)  # matplotlib cycle, no grey
 
 
 def _name(run_dir: str) -> str:
@@ -208,7 +209,8 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
         style = ("-", "--", ":", "-.")[seeds.index(cfg.get("seed")) % 4]
         color = {"shield": "C0", "control": "C3", "random": "C7"}.get(policy, f"C{index % 10}")
         if runs_per_pair[(policy, cfg.get("seed"))] > 1:  # variants: named, one colour each
-            label, color = f"{label}: {name}", f"C{(index + 4) % 10}"
+            # C7 (grey) is the random run's; variants take the other nine in turn.
+            label, color = f"{label}: {name}", VARIANT_COLOURS[index % len(VARIANT_COLOURS)]
         line = dict(color=color, linestyle=style, label=label)
         for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
             steps, values = _series(records, key)
