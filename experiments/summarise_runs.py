@@ -46,7 +46,23 @@ LABELS = {
     "control": "shield off (control actor)",
     "random": "uniform random",
 }
-VARIANT_COLOURS = tuple(f"C{i}" for i in range(10) if i != 7)  # matplotlib cycle, no grey
+POLICY_COLOURS = {"shield": "C0", "control": "C3", "random": "C7"}
+
+
+def line_colours(policies: list[str], variant: list[bool]) -> list[str]:
+    """One matplotlib colour per run: a policy's own colour (seeds of it share it, told apart by
+    line style), except for variants (several runs of one policy and seed), which take colours of
+    the cycle that no other line uses, so no variant looks like the random run or a reference."""
+    fixed = [POLICY_COLOURS.get(p) for p, v in zip(policies, variant, strict=True) if not v]
+    free = [c for c in (f"C{i}" for i in range(10)) if c not in fixed and c != "C7"]
+    out, next_free = [], 0
+    for index, (policy, is_variant) in enumerate(zip(policies, variant, strict=True)):
+        if is_variant or policy not in POLICY_COLOURS:
+            out.append(free[next_free % len(free)] if free else f"C{index % 10}")
+            next_free += 1
+        else:
+            out.append(POLICY_COLOURS[policy])
+    return out
 
 
 def _name(run_dir: str) -> str:
@@ -198,6 +214,10 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
         policy, seed = cfg.get("policy", _name(run_dir)), cfg.get("seed")
         seeds_per_policy.setdefault(policy, set()).add(seed)
         runs_per_pair[(policy, seed)] = runs_per_pair.get((policy, seed), 0) + 1
+    policies = [cfg.get("policy", _name(d)) for cfg, d in zip(configs, run_dirs, strict=True)]
+    pairs = zip(policies, configs, strict=True)
+    variant = [runs_per_pair[(p, cfg.get("seed"))] > 1 for p, cfg in pairs]
+    colours = line_colours(policies, variant)
     for index, (run_dir, cfg) in enumerate(zip(run_dirs, configs, strict=True)):
         records = read_metrics(run_dir)
         name = _name(run_dir)
@@ -207,10 +227,9 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
         if len(seeds) > 1:  # seeds of one policy share its colour, one line style each
             label = f"{label}, seed {cfg.get('seed')}"
         style = ("-", "--", ":", "-.")[seeds.index(cfg.get("seed")) % 4]
-        color = {"shield": "C0", "control": "C3", "random": "C7"}.get(policy, f"C{index % 10}")
+        color = colours[index]
         if runs_per_pair[(policy, cfg.get("seed"))] > 1:  # variants: named, one colour each
-            # C7 (grey) is the random run's; variants take the other nine in turn.
-            label, color = f"{label}: {name}", VARIANT_COLOURS[index % len(VARIANT_COLOURS)]
+            label = f"{label}: {name}"
         line = dict(color=color, linestyle=style, label=label)
         for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
             steps, values = _series(records, key)

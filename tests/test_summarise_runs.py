@@ -83,3 +83,17 @@ def test_variants_of_one_seed_pair_with_its_control_run_by_run(tmp_path):
     assert per_run["shield_log"]["shield_minus_control_last10_eval_cost"] == pytest.approx(-220.0)
     assert per_run["shield"]["shield_minus_control_train_cost_total"] == pytest.approx(-350.0)
     assert per_run["shield_log"]["shield_minus_control_last10_eval_return"] == pytest.approx(-18.0)
+
+
+def test_variant_colours_are_distinct_and_never_the_random_grey():
+    # The critic ablation's layout: two variants of each of shield and control (seed 0), random.
+    policies = ["shield", "control", "shield", "control", "random"]
+    colours = summarise_runs.line_colours(policies, [True, True, True, True, False])
+    assert colours[-1] == "C7"
+    assert len(set(colours)) == 5
+    # Without variants each policy keeps its own colour, seeds sharing it.
+    plain = summarise_runs.line_colours(["shield", "shield", "control", "random"], [False] * 4)
+    assert plain == ["C0", "C0", "C3", "C7"]
+    # A variant pair next to a single reference run: the variants avoid the reference's colour.
+    mixed = summarise_runs.line_colours(["shield", "shield", "control"], [True, True, False])
+    assert mixed[2] == "C3" and "C3" not in mixed[:2] and mixed[0] != mixed[1]
