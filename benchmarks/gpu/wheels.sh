@@ -4,6 +4,8 @@
 # virtualenv's versions. matplotlib is left out and mujoco-studio-wasm dropped so that the working
 # tree and .whl/ stay under the device tool's 64 MiB: training on the GPU then skips curves.png
 # (make it here from the copied metrics with experiments.plot or experiments.summarise_runs).
+# Checked on an H200 loan (2026-12-15): with this .whl/, mujoco, mujoco.mjx, distrax,
+# tensorboardX, hydra, tqdm and imageio import, and bench_train / bench_env run.
 set -euo pipefail
 VENV=${VENV:-.venv}
 extra=()
