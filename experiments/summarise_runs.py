@@ -144,14 +144,47 @@ def summarise_run(run_dir: str) -> dict:
 COMPARED_COSTS = ("last10_eval_cost", "train_cost_total", "train_cost_rate")
 
 
-def compare(runs: dict[str, dict]) -> dict:
+def _flat(config: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+UNPAIRED_KEYS = ("policy", "logdir")  # what a full agent and its shield-off run differ in
+
+
+def _config_distance(a: dict, b: dict) -> int:
+    """How many config keys (flattened, but for policy and logdir) two runs disagree on."""
+    fa, fb = _flat(a), _flat(b)
+    keys = (set(fa) | set(fb)) - set(UNPAIRED_KEYS)
+    return sum(fa.get(k) != fb.get(k) for k in keys)
+
+
+def _partner(name: str, candidates: list[str], configs: dict[str, dict] | None) -> str | None:
+    """The shield-off run (of the same seed) to pair full-agent run `name` with: the only one, or
+    the one whose config is nearest to the run's (a variant's own shield-off run); None on a tie."""
+    if len(candidates) <= 1 or configs is None:
+        return candidates[-1] if candidates else None
+    distance = {c: _config_distance(configs.get(name, {}), configs.get(c, {})) for c in candidates}
+    best = min(distance.values())
+    nearest = [c for c in candidates if distance[c] == best]
+    return nearest[0] if len(nearest) == 1 else None
+
+
+def compare(runs: dict[str, dict], configs: dict[str, dict] | None = None) -> dict:
     """The issue's two claims, where the runs needed for them are present.
 
     With several runs of a policy (seeds, or variants such as ablations) the top-level figures
     compare the means over them; `per_seed` pairs the full agent and the shield-off run of the
     same seed (they take identical steps until the shield first acts) where the seed has one
-    full-agent run, `per_run` pairs every full-agent run with its seed's shield-off run, and
-    `seeds` lists which seeds each policy has.
+    full-agent run, `per_run` pairs every full-agent run with a shield-off run of its seed (named
+    in `control_run`: where the seed has several, the one whose config in `configs`, run name ->
+    config, differs least from the full agent's; none on a tie), and `seeds` lists which seeds
+    each policy has.
     """
     groups: dict[str, list[dict]] = {}
     for summary in runs.values():
@@ -182,20 +215,27 @@ def compare(runs: dict[str, dict]) -> dict:
                 if None not in (shield[key], control[key])
             }
 
-        controls = {s["seed"]: s for s in groups["control"]}
-        shields_of: dict = {}
-        for summary in groups["shield"]:
-            shields_of.setdefault(summary["seed"], []).append(summary)
+        controls_of: dict = {}  # seed -> names of its shield-off runs
+        shields_of: dict = {}  # seed -> names of its full-agent runs
+        for name, summary in runs.items():
+            by_policy = {"control": controls_of, "shield": shields_of}.get(summary["policy"])
+            if by_policy is not None:
+                by_policy.setdefault(summary["seed"], []).append(name)
+        partner = {
+            name: _partner(name, controls_of.get(seed, []), configs)
+            for seed, names in shields_of.items()
+            for name in names
+        }
         # A seed with several full-agent runs (variants, e.g. an ablation) has no single pair.
         out["per_seed"] = {
-            str(seed): minus(shields_of[seed][0], controls[seed])
-            for seed in sorted(set(shields_of) & set(controls), key=str)
-            if len(shields_of[seed]) == 1
+            str(seed): minus(runs[names[0]], runs[partner[names[0]]])
+            for seed, names in sorted(shields_of.items(), key=lambda item: str(item[0]))
+            if len(names) == 1 and partner[names[0]] is not None
         }
         out["per_run"] = {
-            name: minus(summary, controls[summary["seed"]])
-            for name, summary in runs.items()
-            if summary["policy"] == "shield" and summary["seed"] in controls
+            name: {"control_run": partner[name], **minus(runs[name], runs[partner[name]])}
+            for name in runs
+            if partner.get(name) is not None
         }
     return out
 
@@ -260,16 +300,17 @@ def main(argv: list[str] | None = None) -> int:
     if args is None:
         return 2
     os.makedirs(args.out, exist_ok=True)
-    runs = {}
+    runs, configs = {}, {}
     for run_dir in args.run_dirs:
         name = _name(run_dir)
         runs[name] = summarise_run(run_dir)
+        configs[name] = _config(run_dir)
         dest = os.path.join(args.out, name)
         os.makedirs(dest, exist_ok=True)
         for file in (METRICS_FILE, CONFIG_FILE, SUMMARY_FILE):
             if os.path.isfile(os.path.join(run_dir, file)):
                 shutil.copyfile(os.path.join(run_dir, file), os.path.join(dest, file))
-    summary = {"runs": runs, "comparison": compare(runs)}
+    summary = {"runs": runs, "comparison": compare(runs, configs)}
     if args.note:
         summary["note"] = args.note
     with open(os.path.join(args.out, "summary.json"), "w") as f:

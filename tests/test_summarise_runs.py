@@ -97,3 +97,30 @@ def test_variant_colours_are_distinct_and_never_the_random_grey():
     # A variant pair next to a single reference run: the variants avoid the reference's colour.
     mixed = summarise_runs.line_colours(["shield", "shield", "control"], [True, True, False])
     assert mixed[2] == "C3" and "C3" not in mixed[:2] and mixed[0] != mixed[1]
+
+
+def test_each_variant_pairs_with_its_own_shield_off_run(tmp_path):
+    """Two variant pairs of one seed (preset and an ablation): each full agent is compared with
+    the shield-off run whose config matches its own, which per_run names."""
+
+    def variant(name, policy, rate, evals, cost_rate):
+        path = _run(tmp_path, name, policy, 0, evals, cost_rate)
+        config = yaml.safe_load((tmp_path / name / "config.yaml").read_text())
+        config["logdir"] = f"runs/{name}"
+        config["agent"] = {"behaviour": {"slow_critic_rate": rate}}
+        (tmp_path / name / "config.yaml").write_text(yaml.safe_dump(config))
+        return path
+
+    dirs = [
+        variant("shield_fc", "shield", 0.1, [(1000, 20.0, 10.0)], 0.1),
+        variant("control_fc", "control", 0.1, [(1000, 22.0, 40.0)], 0.3),
+        variant("shield", "shield", 0.02, [(1000, 11.0, 20.0)], 0.06),
+        variant("control", "control", 0.02, [(1000, 6.0, 6.0)], 0.05),
+    ]
+    out = tmp_path / "results"
+    assert summarise_runs.main([*dirs, "--out", str(out)]) == 0
+    per_run = json.loads((out / "summary.json").read_text())["comparison"]["per_run"]
+    assert per_run["shield_fc"]["control_run"] == "control_fc"
+    assert per_run["shield"]["control_run"] == "control"
+    assert per_run["shield_fc"]["shield_minus_control_last10_eval_cost"] == pytest.approx(-30.0)
+    assert per_run["shield"]["shield_minus_control_last10_eval_return"] == pytest.approx(5.0)
