@@ -54,11 +54,12 @@ def line_colours(policies: list[str], variant: list[bool]) -> list[str]:
     line style), except for variants (several runs of one policy and seed), which take colours of
     the cycle that no other line uses, so no variant looks like the random run or a reference."""
     fixed = [POLICY_COLOURS.get(p) for p, v in zip(policies, variant, strict=True) if not v]
+    # At most three fixed colours of ten, so `free` is never empty.
     free = [c for c in (f"C{i}" for i in range(10)) if c not in fixed and c != "C7"]
     out, next_free = [], 0
-    for index, (policy, is_variant) in enumerate(zip(policies, variant, strict=True)):
+    for policy, is_variant in zip(policies, variant, strict=True):
         if is_variant or policy not in POLICY_COLOURS:
-            out.append(free[next_free % len(free)] if free else f"C{index % 10}")
+            out.append(free[next_free % len(free)])
             next_free += 1
         else:
             out.append(POLICY_COLOURS[policy])
@@ -248,29 +249,26 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax_return, ax_cost, ax_train = axes
     configs = [_config(run_dir) for run_dir in run_dirs]
+    policies = [cfg.get("policy", _name(d)) for cfg, d in zip(configs, run_dirs, strict=True)]
+    pairs = [(p, cfg.get("seed")) for p, cfg in zip(policies, configs, strict=True)]
     seeds_per_policy: dict[str, set] = {}
     runs_per_pair: dict[tuple, int] = {}  # (policy, seed) -> number of runs: > 1 for variants
-    for cfg, run_dir in zip(configs, run_dirs, strict=True):
-        policy, seed = cfg.get("policy", _name(run_dir)), cfg.get("seed")
+    for policy, seed in pairs:
         seeds_per_policy.setdefault(policy, set()).add(seed)
         runs_per_pair[(policy, seed)] = runs_per_pair.get((policy, seed), 0) + 1
-    policies = [cfg.get("policy", _name(d)) for cfg, d in zip(configs, run_dirs, strict=True)]
-    pairs = zip(policies, configs, strict=True)
-    variant = [runs_per_pair[(p, cfg.get("seed"))] > 1 for p, cfg in pairs]
+    variant = [runs_per_pair[pair] > 1 for pair in pairs]
     colours = line_colours(policies, variant)
     for index, (run_dir, cfg) in enumerate(zip(run_dirs, configs, strict=True)):
         records = read_metrics(run_dir)
-        name = _name(run_dir)
-        policy = cfg.get("policy", name)
+        name, policy = _name(run_dir), policies[index]
         label = LABELS.get(policy, name)
         seeds = sorted(seeds_per_policy[policy], key=str)
         if len(seeds) > 1:  # seeds of one policy share its colour, one line style each
             label = f"{label}, seed {cfg.get('seed')}"
         style = ("-", "--", ":", "-.")[seeds.index(cfg.get("seed")) % 4]
-        color = colours[index]
-        if runs_per_pair[(policy, cfg.get("seed"))] > 1:  # variants: named, one colour each
+        if variant[index]:  # variants: named, one colour each (line_colours)
             label = f"{label}: {name}"
-        line = dict(color=color, linestyle=style, label=label)
+        line = dict(color=colours[index], linestyle=style, label=label)
         for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
             steps, values = _series(records, key)
             if steps:
@@ -279,7 +277,7 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEF
             if std_steps and len(std_steps) == len(steps) and len(seeds) == 1:
                 low = np.asarray(values) - np.asarray(std)
                 high = np.asarray(values) + np.asarray(std)
-                ax.fill_between(steps, low, high, color=color, alpha=0.12, linewidth=0)
+                ax.fill_between(steps, low, high, color=line["color"], alpha=0.12, linewidth=0)
         steps, rate = _series(records, "train/cost_rate")
         if steps:
             ax_train.plot(steps, np.asarray(rate) * np.asarray(steps), **line)
