@@ -19,7 +19,7 @@ from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import lagrange as lagrange_lib
 from nightmare_jax import optim, parallel
 from nightmare_jax import shield as shield_lib
-from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
+from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState, replay_targets
 from nightmare_jax.config import AgentConfig
 from nightmare_jax.keys import as_key, keys_like, split_keys
 from nightmare_jax.state import AgentState, CriticState, PolicyCarry, TrainState
@@ -321,9 +321,11 @@ class Agent:
         return state.replace(world_model=part), posterior, metrics
 
     def update_control(
-        self, state: AgentState, posterior: Latent, key: jax.Array
+        self, state: AgentState, posterior: Latent, key: jax.Array, batch: dict | None = None
     ) -> tuple[AgentState, dict]:
-        """Control actor on its own rollouts from posterior [T, B], then the reward critic."""
+        """Control actor on its own rollouts from posterior [T, B], then the reward critic (also
+        on the real rewards of `batch`, the posterior's own [T, B] batch, when
+        `behaviour.replay_critic` > 0)."""
         starts, keys = self._starts(posterior, key)
         grads, (metrics, return_norm, targets, _) = jax.grad(
             self.behaviour.control_loss, has_aux=True
@@ -338,14 +340,22 @@ class Agent:
         grads = self._mean(grads)
         metrics["control/grad_norm"] = optim.global_norm(grads)
         actor = self._apply(state.control_actor, grads, self.optimisers["actor"])
-        critic, critic_metrics = self._critic_update(state.reward_critic, targets, "reward")
+        replay = self._replay_targets(
+            state.reward_critic,
+            posterior,
+            batch,
+            "reward",
+            self.config.world_model.reward_multiplier,
+        )
+        critic, critic_metrics = self._critic_update(state.reward_critic, targets, "reward", replay)
         state = state.replace(control_actor=actor, reward_critic=critic, return_norm=return_norm)
         return state, {**metrics, **critic_metrics}
 
     def update_safe(
-        self, state: AgentState, posterior: Latent, key: jax.Array
+        self, state: AgentState, posterior: Latent, key: jax.Array, batch: dict | None = None
     ) -> tuple[AgentState, dict]:
-        """Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic."""
+        """Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic (also
+        on the real costs of `batch` when `behaviour.replay_critic` > 0)."""
         starts, keys = self._starts(posterior, key)
         rollout_keys, imitation_keys = split_keys(keys, 2)
         imitation = self._imitation(state, self.world_model.features(starts), imitation_keys)
@@ -361,7 +371,8 @@ class Agent:
         grads = self._mean(grads)
         metrics["safe/grad_norm"] = optim.global_norm(grads)
         actor = self._apply(state.safe_actor, grads, self.optimisers["actor"])
-        critic, critic_metrics = self._critic_update(state.cost_critic, targets, "cost")
+        replay = self._replay_targets(state.cost_critic, posterior, batch, "cost", 1.0)
+        critic, critic_metrics = self._critic_update(state.cost_critic, targets, "cost", replay)
         state = state.replace(safe_actor=actor, cost_critic=critic)
         return state, {**metrics, **critic_metrics}
 
@@ -399,8 +410,8 @@ class Agent:
         """
         wm_key, control_key, safe_key, disc_key = jax.random.split(as_key(key), 4)
         state, posterior, wm_metrics = self.update_world_model(state, batch, wm_key)
-        state, control_metrics = self.update_control(state, posterior, control_key)
-        state, safe_metrics = self.update_safe(state, posterior, safe_key)
+        state, control_metrics = self.update_control(state, posterior, control_key, batch)
+        state, safe_metrics = self.update_safe(state, posterior, safe_key, batch)
         state, disc_metrics = self.update_discriminator(state, posterior, disc_key)
         state, lagrange_metrics = self.update_lagrange(state, batch["cost_estimate"])
         metrics = {
@@ -413,8 +424,44 @@ class Agent:
         metrics = self._mean({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
         return state.replace(step=state.step + 1), metrics
 
-    def _critic_update(self, critic: CriticState, targets, name: str):
-        loss, grads = jax.value_and_grad(self.behaviour.critic_loss)(critic.params, targets)
+    def _replay_targets(self, critic: CriticState, posterior: Latent, batch, field: str, scale):
+        """The critic's replay targets [T−1, B] along `batch`'s real `field` × scale (the units
+        of the world model's head), or None when the replay value loss is off."""
+        c = self.config.behaviour
+        if batch is None or c.replay_critic == 0:
+            return None
+        features = jax.lax.stop_gradient(self.world_model.features(posterior))
+        value = self.behaviour.critic_mean(critic.slow_params, features)
+        earned = scale * jnp.asarray(batch[field], jnp.float32)
+        return replay_targets(
+            features,
+            earned,
+            batch["is_first"],
+            batch["is_terminal"],
+            value,
+            c.discount,
+            c.return_lambda,
+        )
+
+    def _critic_update(self, critic: CriticState, targets, name: str, replay=None):
+        """One critic step on its imagination targets (+ replay_critic × replay targets)."""
+        behaviour = self.behaviour
+
+        def loss_fn(params):
+            loss = behaviour.critic_loss(params, targets)
+            aux = {f"{name}_critic/loss": loss}  # the imagination loss alone
+            if replay is None:
+                return loss, aux
+            replay_loss = behaviour.critic_loss(params, replay)
+            aux = {
+                **aux,
+                f"{name}_critic/replay_loss": replay_loss,
+                f"{name}_critic/replay_value": jnp.sum(replay.weight * replay.returns)
+                / jnp.maximum(jnp.sum(replay.weight), 1.0),
+            }
+            return loss + self.config.behaviour.replay_critic * replay_loss, aux
+
+        (_, loss_metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(critic.params)
         grads = self._mean(grads)
         critic = self._apply(critic, grads, self.optimisers["critic"])
         rate = self.config.behaviour.slow_critic_rate
@@ -422,9 +469,9 @@ class Agent:
             lambda s, p: (1 - rate) * s + rate * p, critic.slow_params, critic.params
         )
         metrics = {
-            f"{name}_critic/loss": loss,
             f"{name}_critic/value": targets.returns.mean(),
             f"{name}_critic/grad_norm": optim.global_norm(grads),
+            **loss_metrics,
         }
         return critic.replace(slow_params=slow), metrics
 

@@ -166,6 +166,41 @@ def imagine(
     return Trajectory(latents, actions)
 
 
+def replay_targets(
+    features: jax.Array,
+    earned: jax.Array,
+    is_first: jax.Array,
+    is_terminal: jax.Array,
+    value: jax.Array,
+    discount: float,
+    lam: float,
+) -> CriticTargets:
+    """λ-return targets along real replay sequences (DreamerV3's replay value loss).
+
+    features[T, B, F] are the posterior features of the batch, earned[T, B] the signal received on
+    reaching step t (the same units as the world model's head predicts), value[T, B] the slow
+    critic there. Step t's target is c_{t+1} + γ_t((1−λ)v_{t+1} + λV_{t+1}) with γ_t = γ at
+    non-terminal t+1 and 0 at terminal t+1. Where step t+1 starts a new episode (the replay's
+    sequences run across episodes) the transition t → t+1 is not real: step t gets no target
+    (weight 0) and the next step's return is not carried back past it. Returns [T−1, B] targets.
+    """
+    nxt = lambda x: x[1:].astype(jnp.float32)
+    gamma = discount * (1.0 - nxt(is_terminal))
+    cut = nxt(is_first)
+
+    def step(carry: LambdaCarry, x):
+        reward_t, gamma_t, value_t, value_next, cut_t = x
+        ret = reward_t + gamma_t * ((1 - lam) * value_next + lam * carry.next_return)
+        ret = jnp.where(cut_t > 0, value_t, ret)  # no real successor: keep the bootstrap
+        return LambdaCarry(ret), ret
+
+    xs = (nxt(earned), gamma, value[:-1], value[1:], cut)
+    _, returns = jax.lax.scan(step, LambdaCarry(value[-1]), xs, reverse=True)
+    return CriticTargets(
+        jax.lax.stop_gradient(features[:-1]), jax.lax.stop_gradient(returns), 1.0 - cut
+    )
+
+
 def discount_weights(discount: jax.Array) -> jax.Array:
     """Cumulative discount f32[H, M] before each step (1 at t = 0), stop-gradiented."""
     ones = jnp.ones_like(discount[:1])

@@ -99,6 +99,11 @@ class BehaviourConfig:
     min_std: float = 0.1  # actor scale range (before truncation to [-1, 1])
     max_std: float = 1.0
     imitation_scale: float = 1.0  # weight of the imitation term in the safe actor's loss
+    # Weight of each critic's second loss on λ-returns along the real replay sequences (real
+    # rewards / costs, bootstrapped by the slow critic), beside its imagination loss: DreamerV3's
+    # replay value loss (0.3 there). 0 turns it off. Grounds the cost critic in costs really
+    # incurred, where imagination from replay starts undervalues them (README, Known problems).
+    replay_critic: float = 0.0
 
     def __post_init__(self):
         name = "BehaviourConfig"
@@ -110,6 +115,7 @@ class BehaviourConfig:
         if not 0 <= self.return_lambda <= 1:
             raise ValueError(f"{name}.return_lambda must be in [0, 1], got {self.return_lambda!r}")
         _non_negative(name, entropy=self.entropy, imitation_scale=self.imitation_scale)
+        _non_negative(name, replay_critic=self.replay_critic)
         if not 0 <= self.return_norm_low < self.return_norm_high <= 100:
             raise ValueError(
                 f"{name}.return_norm_low/high must satisfy 0 <= low < high <= 100, "

@@ -114,6 +114,33 @@ def test_imitation_variant_trains_without_nan(imitation):
         assert float(metrics["safe/imitation"]) == 0.0
 
 
+def test_replay_critic_pulls_the_cost_critic_to_real_costs():
+    # Replay where every step costs 1: with the replay value loss on, the cost critic's value at
+    # the batch's posterior states must rise well above the same updates' value without it (the
+    # untrained world model imagines almost no cost).
+    values = {}
+    for scale in (0.0, 1.0):
+        behaviour = BehaviourConfig(
+            units=16, layers=1, horizon=3, critic_lr=3e-3, replay_critic=scale
+        )
+        config = tiny_config(behaviour=behaviour)
+        agent = Agent(config)
+        state = jax.jit(agent.init)(jax.random.key(0))
+        batch = dict(synthetic_batch(config, jax.random.key(1)))
+        batch["cost"] = jnp.ones_like(batch["cost"])
+        posterior = _random_posterior(config, jax.random.key(2))
+        update = jax.jit(agent.update_safe)
+        for i in range(40):
+            state, metrics = update(state, posterior, jax.random.key(3 + i), batch)
+        features = agent.world_model.features(posterior)
+        values[scale] = float(
+            agent.behaviour.critic_mean(state.cost_critic.params, features).mean()
+        )
+        assert ("cost_critic/replay_loss" in metrics) == (scale > 0)
+    assert float(metrics["cost_critic/replay_value"]) > 1.0  # at least the next step's cost
+    assert values[1.0] > values[0.0] + 0.5, values
+
+
 def test_bfloat16_compute():
     config = tiny_config(compute_dtype="bfloat16")
     agent = Agent(config)

@@ -12,7 +12,7 @@ import pytest
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax import distributions as dists
 from nightmare_jax import optim, shield
-from nightmare_jax.behaviour import lambda_return
+from nightmare_jax.behaviour import lambda_return, replay_targets
 from nightmare_jax.config import (
     AgentConfig,
     DiscriminatorConfig,
@@ -42,6 +42,25 @@ def test_lambda_return_batched_time_major():
     np.testing.assert_allclose(
         lambda_return(reward, discount, value, 0.5), [[10.25, 0.5], [17.0, 2.0]]
     )
+
+
+def test_replay_targets_golden_cut_at_episode_starts():
+    # T = 4 replay steps, one sequence; a new episode starts at t = 2, so t = 1 → 2 is no
+    # transition: t = 1 gets weight 0 and t = 0's return bootstraps from v_1 instead of V_1.
+    # V_2 = 3 + .9·40 = 39; V_1 = v_1 = 20 (cut); V_0 = 1 + .9(.5·20 + .5·20) = 19.
+    earned = jnp.array([[9.0], [1.0], [2.0], [3.0]])  # earned[0] is never a target's reward
+    value = jnp.array([[10.0], [20.0], [30.0], [40.0]])
+    is_first = jnp.array([[True], [False], [True], [False]])
+    features = jnp.arange(8.0).reshape(4, 1, 2)
+    no_end = jnp.zeros((4, 1), bool)
+    t = replay_targets(features, earned, is_first, no_end, value, 0.9, 0.5)
+    np.testing.assert_allclose(t.returns[:, 0], [19.0, 20.0, 39.0])
+    np.testing.assert_allclose(t.weight[:, 0], [1.0, 0.0, 1.0])
+    np.testing.assert_allclose(t.features, features[:-1])
+    # A terminal step 3 ends the return there: V_2 = 3, and nothing changes before the cut.
+    terminal = no_end.at[3].set(True)
+    t = replay_targets(features, earned, is_first, terminal, value, 0.9, 0.5)
+    np.testing.assert_allclose(t.returns[:, 0], [19.0, 20.0, 3.0])
 
 
 def test_symlog_symexp():
