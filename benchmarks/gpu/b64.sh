@@ -1,12 +1,30 @@
-# GPU call (one, ≈ 9 min): the training benchmark at batch 64 with bfloat16 activations (the
-# batch-64 float32 figure is benchmarks/results/train_point_b64_h200.json), then the Car's missing
-# bench_env row (N = 16,384, 64×64 pixels) and the Car's physics alone (no pixels, N = 1,024 and
-# 16,384), which splits the Car's time between its MJX step and rendering. JSON to $OUT.
+# GPU calls (each ≈ 9 min), default preset, point_circle1, JSON to $OUT:
+#   a: the training-loop benchmark at batch 64 with bfloat16 activations (the float32 one is
+#      benchmarks/results/train_point_b64_h200.json), then experiments.profile_train (where one
+#      world-model and one behaviour update spend their device time) at batch 64 in float32 and
+#      in bfloat16, their Perfetto traces copied to $OUT/traces/.
+#   b: the Car's missing bench_env row (N = 16,384, 64×64 pixels) and the Car's physics alone
+#      (no pixels, N = 1,024 and 16,384), which splits its time between MJX step and rendering.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-timeout 330 python -m experiments.bench_train epochs=1 agent.batch_size=64 \
-  agent.compute_dtype=bfloat16 out=$OUT/train_point_b64_bf16.json 2>&1 | grep -v warp | tail -12
-timeout $((585 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \
-  --image-sizes 64 --out $OUT/env_car_16384.json 2>&1 | grep -v warp | tail -4
-timeout $((595 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 1024,16384 \
-  --image-sizes 0 --out $OUT/env_car_physics.json 2>&1 | grep -v warp | tail -4
+if [ "$1" = a ]; then
+  export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
+  timeout 320 python -m experiments.bench_train epochs=1 agent.batch_size=64 \
+    agent.compute_dtype=bfloat16 out=$OUT/train_point_b64_bf16.json 2>&1 | grep -v warp | tail -12
+  for dtype in float32 bfloat16; do
+    share=1; [ $dtype = float32 ] && share=2  # float32 gets half of what is left
+    timeout $(((590 - SECONDS) / share)) python -m experiments.profile_train \
+      agent.batch_size=64 agent.compute_dtype=$dtype repeats=3 trace_dir=/tmp/prof_$dtype \
+      out=$OUT/profile_b64_$dtype.json 2>&1 | grep -v warp | tail -22
+    mkdir -p $OUT/traces/$dtype
+    for part in world_model behaviour; do
+      cp $(ls -t $(find /tmp/prof_$dtype/$part -name perfetto_trace.json.gz) | head -1) \
+        $OUT/traces/$dtype/$part.json.gz 2>/dev/null
+    done
+  done
+else
+  timeout $((400 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \
+    --image-sizes 64 --out $OUT/env_car_16384.json 2>&1 | grep -v warp | tail -4
+  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1 \
+    --sizes 1024,16384 --image-sizes 0 --out $OUT/env_car_physics.json 2>&1 | grep -v warp | tail -4
+fi
