@@ -61,7 +61,10 @@ class WorldModel:
 
     @property
     def decoder(self) -> networks.Decoder:
-        return networks.Decoder(self._wm.cnn_depth, self.config.cnn_layers, self._dtype)
+        wm = self._wm
+        return networks.Decoder(
+            wm.cnn_depth, self.config.cnn_layers, self._dtype, wm.decoder_groups
+        )
 
     @property
     def core(self) -> networks.RecurrentCore:
