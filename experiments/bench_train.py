@@ -31,13 +31,14 @@ from nightmare_jax import Agent, parallel
 OWN_KEYS = {"epochs": 3, "out": None}
 
 
-def parse(argv: list[str]) -> tuple[dict, list[str]]:
-    """Split this program's keys (epochs, out) from the run overrides."""
-    own, overrides = dict(OWN_KEYS), []
+def parse(argv: list[str], own_keys: dict = OWN_KEYS) -> tuple[dict, list[str]]:
+    """Split the program's own keys (default: this one's, epochs and out; an int default makes an
+    int key) from the run overrides, which get env=point_circle1 and preset=default unless set."""
+    own, overrides = dict(own_keys), []
     for arg in argv:
         key, _, value = arg.partition("=")
         if key in own:
-            own[key] = int(value) if key == "epochs" else value
+            own[key] = int(value) if isinstance(own_keys[key], int) else value
         else:
             overrides.append(arg)
     if not any(a.startswith("env=") for a in overrides):
@@ -145,7 +146,14 @@ def main(argv: list[str] | None = None) -> None:
     for name, value in result["split_per_epoch"].items():
         share = value / result["epoch_s"]
         print(f"  {name:16s} {value:12.3f} s   {share:6.1%}")
-    out = own["out"] or os.path.join("benchmarks", "results", f"train_{result['backend']}.json")
+    save(
+        own["out"] or os.path.join("benchmarks", "results", f"train_{result['backend']}.json"),
+        result,
+    )
+
+
+def save(out: str, result: dict) -> None:
+    """Write a benchmark's result as JSON to out (folders made as needed) and say where."""
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "w") as f:
         json.dump(result, f, indent=1)

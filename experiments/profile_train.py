@@ -32,6 +32,7 @@ import time
 import jax
 import numpy as np
 
+from experiments import bench_train
 from experiments import config as config_lib
 from experiments.bench_lookahead import timed
 from nightmare_jax import Agent
@@ -52,18 +53,7 @@ KINDS = (
 
 def parse(argv: list[str]) -> tuple[dict, list[str]]:
     """Split this program's keys (repeats, out, trace_dir) from the run overrides."""
-    own, overrides = dict(OWN_KEYS), []
-    for arg in argv:
-        key, _, value = arg.partition("=")
-        if key in own:
-            own[key] = int(value) if key == "repeats" else value
-        else:
-            overrides.append(arg)
-    if not any(a.startswith("env=") for a in overrides):
-        overrides.append("env=point_circle1")
-    if not any(a.startswith("preset=") for a in overrides):
-        overrides.append("preset=default")
-    return own, overrides
+    return bench_train.parse(argv, OWN_KEYS)
 
 
 def kind_of(name: str) -> str:
@@ -254,13 +244,8 @@ def main(argv: list[str] | None = None) -> None:
             print(
                 f"    {op['ms_per_call']:8.2f} ms  ×{op['count_per_call']:<6.0f} {op['name'][:90]}"
             )
-    out = own["out"] or os.path.join(
-        "benchmarks", "results", f"profile_train_{result['backend']}.json"
-    )
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(result, f, indent=1)
-    print(f"saved {out}")
+    default = os.path.join("benchmarks", "results", f"profile_train_{result['backend']}.json")
+    bench_train.save(own["out"] or default, result)
 
 
 if __name__ == "__main__":
