@@ -116,29 +116,24 @@ def test_imitation_variant_trains_without_nan(imitation):
 
 def test_replay_critic_pulls_the_cost_critic_to_real_costs():
     # Replay where every step costs 1: with the replay value loss on, the cost critic's value at
-    # the batch's posterior states must rise well above the same updates' value without it (the
-    # untrained world model imagines almost no cost).
-    values = {}
-    for scale in (0.0, 1.0):
-        behaviour = BehaviourConfig(
-            units=16, layers=1, horizon=3, critic_lr=3e-3, replay_critic=scale
-        )
-        config = tiny_config(behaviour=behaviour)
-        agent = Agent(config)
-        state = jax.jit(agent.init)(jax.random.key(0))
-        batch = dict(synthetic_batch(config, jax.random.key(1)))
-        batch["cost"] = jnp.ones_like(batch["cost"])
-        posterior = _random_posterior(config, jax.random.key(2))
-        update = jax.jit(agent.update_safe)
-        for i in range(40):
-            state, metrics = update(state, posterior, jax.random.key(3 + i), batch)
-        features = agent.world_model.features(posterior)
-        values[scale] = float(
-            agent.behaviour.critic_mean(state.cost_critic.params, features).mean()
-        )
-        assert ("cost_critic/replay_loss" in metrics) == (scale > 0)
+    # the batch's posterior states must rise well above 0, where the untrained world model's
+    # imagination alone leaves it (it imagines almost no cost: with replay_critic=0 the same 40
+    # updates end at |value| < 1e-6).
+    behaviour = BehaviourConfig(units=16, layers=1, horizon=3, critic_lr=3e-3, replay_critic=1.0)
+    config = tiny_config(behaviour=behaviour)
+    agent = Agent(config)
+    state = jax.jit(agent.init)(jax.random.key(0))
+    batch = dict(synthetic_batch(config, jax.random.key(1)))
+    batch["cost"] = jnp.ones_like(batch["cost"])
+    posterior = _random_posterior(config, jax.random.key(2))
+    update = jax.jit(agent.update_safe)
+    for i in range(40):
+        state, metrics = update(state, posterior, jax.random.key(3 + i), batch)
+    features = agent.world_model.features(posterior)
+    value = float(agent.behaviour.critic_mean(state.cost_critic.params, features).mean())
     assert float(metrics["cost_critic/replay_value"]) > 1.0  # at least the next step's cost
-    assert values[1.0] > values[0.0] + 0.5, values
+    assert value > 0.5, value
+    assert abs(float(metrics["safe/imag_cost"])) < 0.2  # imagination alone would not get there
 
 
 def test_bfloat16_compute():

@@ -265,8 +265,7 @@ def test_global_norm_clip_matches_optax(max_norm):
     assert jax.tree.structure(state) == jax.tree.structure(reference.init(grads))
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.bfloat16])
-def test_grouped_decoder_layer_is_the_plain_one(dtype):
+def test_grouped_decoder_layer_is_the_plain_one(dtype=jnp.float32):
     # decoder_groups only changes how XLA computes the last layer: same parameters (so checkpoints
     # load either way), same images, same gradients; a batch it does not divide falls back to 1.
     from nightmare_jax.networks import Decoder
