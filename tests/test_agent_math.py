@@ -270,7 +270,7 @@ def test_grouped_decoder_layer_is_the_plain_one(dtype=jnp.float32):
     # load either way), same images, same gradients; a batch it does not divide falls back to 1.
     from nightmare_jax.networks import Decoder
 
-    plain, grouped = Decoder(4, 3, dtype), Decoder(4, 3, dtype, out_groups=4)
+    plain, grouped = Decoder(4, 2, dtype), Decoder(4, 2, dtype, out_groups=4)
     features = jax.random.normal(jax.random.key(0), (2, 4, 12))  # [T, B, F] → 8 images
     params = plain.init(jax.random.key(1), features)
     params_grouped = grouped.init(jax.random.key(1), features)
@@ -279,7 +279,7 @@ def test_grouped_decoder_layer_is_the_plain_one(dtype=jnp.float32):
         np.testing.assert_array_equal(a, b)
     tol = 1e-5 if dtype == jnp.float32 else 2e-2
     out = plain.apply(params, features)
-    assert out.shape == (2, 4, 32, 32, 3)
+    assert out.shape == (2, 4, 16, 16, 3)
     np.testing.assert_allclose(grouped.apply(params, features), out, rtol=tol, atol=tol)
     odd = features[:, :3]  # 6 images: not divisible by 4
     np.testing.assert_allclose(grouped.apply(params, odd), plain.apply(params, odd), atol=tol)
