@@ -64,7 +64,8 @@ class WorldModelConfig:
     lr: float = 1e-4
     # The decoder's last layer on this many slices of the batch (same parameters, function and
     # gradients; 1 = a plain ConvTranspose). For GPU speed: unsplit, that layer's kernel gradient
-    # ran on a single thread block (74 ms of a 150-ms batch-64 update on an H200; README).
+    # ran on a single thread block (73 ms of a 150-ms float32 batch-64 update on an H200; README).
+    # Its speed-up is not measured yet.
     decoder_groups: int = 1
 
     def __post_init__(self):
@@ -106,8 +107,9 @@ class BehaviourConfig:
     imitation_scale: float = 1.0  # weight of the imitation term in the safe actor's loss
     # Weight of each critic's second loss on λ-returns along the real replay sequences (real
     # rewards / costs, bootstrapped by the slow critic), beside its imagination loss: DreamerV3's
-    # replay value loss (0.3 there). 0 turns it off. Grounds the cost critic in costs really
-    # incurred, where imagination from replay starts undervalues them (README, Known problems).
+    # replay value loss (0.3 there). 0 turns it off. Meant to ground the cost critic in costs
+    # really incurred; at 0.3 on the CPU it left the cost critic as far below the safe actor's
+    # real cost-to-go and lowered the return (results/cpu_small_ablation_replay_critic/).
     replay_critic: float = 0.0
 
     def __post_init__(self):
