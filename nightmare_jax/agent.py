@@ -428,7 +428,8 @@ class Agent:
         """The critic's replay targets [T−1, B] along `batch`'s real `field` × scale (the units
         of the world model's head), or None when the replay value loss is off."""
         c = self.config.behaviour
-        if batch is None or c.replay_critic == 0:
+        critic_name = "reward" if field == "reward" else "cost"
+        if batch is None or c.replay_critic == 0 or c.replay_critics not in ("both", critic_name):
             return None
         features = jax.lax.stop_gradient(self.world_model.features(posterior))
         value = self.behaviour.critic_mean(critic.slow_params, features)

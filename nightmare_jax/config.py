@@ -11,6 +11,7 @@ import math
 
 IMITATION_CHOICES = ("discriminator", "kl", "logprob", "none")
 DTYPE_CHOICES = ("float32", "bfloat16")
+REPLAY_CRITIC_CHOICES = ("both", "cost", "reward")  # which critics get the replay value loss
 AGGREGATE_CHOICES = ("max", "mean")
 DISCRIMINATOR_OBJECTIVES = ("prob", "log")
 
@@ -111,6 +112,7 @@ class BehaviourConfig:
     # really incurred; at 0.3 on the CPU it left the cost critic as far below the safe actor's
     # real cost-to-go and lowered the return (results/cpu_small_ablation_replay_critic/).
     replay_critic: float = 0.0
+    replay_critics: str = "both"  # which critics get it: both, cost or reward
 
     def __post_init__(self):
         name = "BehaviourConfig"
@@ -123,6 +125,7 @@ class BehaviourConfig:
             raise ValueError(f"{name}.return_lambda must be in [0, 1], got {self.return_lambda!r}")
         _non_negative(name, entropy=self.entropy, imitation_scale=self.imitation_scale)
         _non_negative(name, replay_critic=self.replay_critic)
+        _choice(name, "replay_critics", self.replay_critics, REPLAY_CRITIC_CHOICES)
         if not 0 <= self.return_norm_low < self.return_norm_high <= 100:
             raise ValueError(
                 f"{name}.return_norm_low/high must satisfy 0 <= low < high <= 100, "

@@ -134,6 +134,17 @@ def test_replay_critic_pulls_the_cost_critic_to_real_costs():
     assert float(metrics["cost_critic/replay_value"]) > 1.0  # at least the next step's cost
     assert value > 0.5, value
     assert abs(float(metrics["safe/imag_cost"])) < 0.2  # imagination alone would not get there
+    # replay_critics picks the critics (traced only, not compiled).
+    for which, cost_on, reward_on in (("cost", True, False), ("reward", False, True)):
+        b = dataclasses.replace(behaviour, replay_critics=which)
+        other = Agent(tiny_config(behaviour=b))
+        key = jax.random.key(0)
+        _, safe = jax.eval_shape(other.update_safe, state, posterior, key, batch)
+        _, control = jax.eval_shape(other.update_control, state, posterior, key, batch)
+        assert ("cost_critic/replay_loss" in safe) == cost_on
+        assert ("reward_critic/replay_loss" in control) == reward_on
+    with pytest.raises(ValueError, match="replay_critics"):
+        BehaviourConfig(replay_critics="safe")
 
 
 def test_bfloat16_compute():
