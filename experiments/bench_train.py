@@ -92,13 +92,7 @@ def run(own: dict, overrides: list[str]) -> dict:
     world_model = jax.jit(agent.update_world_model)
     _, posterior, _ = world_model(one.agent_state, batch, key)
 
-    def behaviour(agent_state, posterior, key):
-        agent_state, _ = agent.update_control(agent_state, posterior, key)
-        agent_state, _ = agent.update_safe(agent_state, posterior, key)
-        agent_state, _ = agent.update_discriminator(agent_state, posterior, key)
-        return agent.update_lagrange(agent_state, batch["cost_estimate"])
-
-    behaviour = jax.jit(behaviour)
+    behaviour = jax.jit(lambda s, p, k: agent.update_behaviour(s, p, batch, (k, k, k)))
     wm_s = seconds(lambda: world_model(one.agent_state, batch, key)[2], 5)
     beh_s = seconds(lambda: behaviour(one.agent_state, posterior, key)[1], 5)
 

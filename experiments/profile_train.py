@@ -164,7 +164,7 @@ def _trace(fn, calls: int, log_dir: str) -> tuple[dict, str]:
 
 
 def run(own: dict, overrides: list[str]) -> dict:
-    """Time, profile and cost-analyse both updates; returns the JSON-able result."""
+    """Time and profile both updates; returns the JSON-able result."""
     cfg = config_lib.compose(overrides)
     import envs  # the env only gives the action size; no physics runs here
 
@@ -175,13 +175,7 @@ def run(own: dict, overrides: list[str]) -> dict:
     batch = synthetic_batch(agent.config, jax.random.key(1), cost_estimate=0.0)
     world_model = jax.jit(agent.update_world_model)
 
-    def behaviour(agent_state, posterior, key):
-        agent_state, _ = agent.update_control(agent_state, posterior, key, batch)
-        agent_state, _ = agent.update_safe(agent_state, posterior, key, batch)
-        agent_state, _ = agent.update_discriminator(agent_state, posterior, key)
-        return agent.update_lagrange(agent_state, batch["cost_estimate"])
-
-    behaviour = jax.jit(behaviour)
+    behaviour = jax.jit(lambda s, p, k: agent.update_behaviour(s, p, batch, (k, k, k)))
     start = time.perf_counter()
     _, posterior, _ = jax.block_until_ready(world_model(state, batch, key))
     wm_compile = time.perf_counter() - start

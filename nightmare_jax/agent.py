@@ -410,19 +410,25 @@ class Agent:
         """
         wm_key, control_key, safe_key, disc_key = jax.random.split(as_key(key), 4)
         state, posterior, wm_metrics = self.update_world_model(state, batch, wm_key)
+        state, behaviour_metrics = self.update_behaviour(
+            state, posterior, batch, (control_key, safe_key, disc_key)
+        )
+        metrics = {**wm_metrics, **behaviour_metrics}
+        metrics = self._mean({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
+        return state.replace(step=state.step + 1), metrics
+
+    def update_behaviour(
+        self, state: AgentState, posterior: Latent, batch: dict, keys: tuple
+    ) -> tuple[AgentState, dict]:
+        """Everything of `train_step` after the world model, on its posterior [T, B] and batch:
+        control actor + reward critic, safe actor + cost critic, discriminator (keys: one each),
+        then the Lagrange multiplier. The benchmarks time this as "the behaviour update"."""
+        control_key, safe_key, disc_key = keys
         state, control_metrics = self.update_control(state, posterior, control_key, batch)
         state, safe_metrics = self.update_safe(state, posterior, safe_key, batch)
         state, disc_metrics = self.update_discriminator(state, posterior, disc_key)
         state, lagrange_metrics = self.update_lagrange(state, batch["cost_estimate"])
-        metrics = {
-            **wm_metrics,
-            **control_metrics,
-            **safe_metrics,
-            **disc_metrics,
-            **lagrange_metrics,
-        }
-        metrics = self._mean({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
-        return state.replace(step=state.step + 1), metrics
+        return state, {**control_metrics, **safe_metrics, **disc_metrics, **lagrange_metrics}
 
     def _replay_targets(self, critic: CriticState, posterior: Latent, batch, field: str, scale):
         """The critic's replay targets [T−1, B] along `batch`'s real `field` × scale (the units
