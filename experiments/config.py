@@ -227,6 +227,36 @@ def with_new_keys(saved: dict, defaults: dict) -> dict:
     return out
 
 
+# Fields that were removed, with the value that made them a no-op: a saved run that has that value
+# ran as today's code runs, so it still resumes; any other value is refused by name.
+REMOVED_KEYS = {
+    # GPU-speed option, measured slower (H100, batch 64 bf16: world-model update 56.6 → 100 ms).
+    "agent.world_model.decoder_groups": 1,
+}
+
+
+def without_removed_keys(saved: dict) -> dict:
+    """`saved` without the REMOVED_KEYS it holds at their no-op value; ConfigError at another."""
+    out = dict(saved)
+    for dotted, noop in REMOVED_KEYS.items():
+        *parents, leaf = dotted.split(".")
+        node, path = out, []
+        for part in parents:
+            if not isinstance(node.get(part), dict):
+                break
+            node[part] = dict(node[part])  # copy on the way down: `saved` stays as it was
+            node, path = node[part], path + [part]
+        else:
+            if leaf in node:
+                if node[leaf] != noop:
+                    raise ConfigError(
+                        f"the saved run used {dotted}={node[leaf]!r}; that option was removed "
+                        f"(only {noop!r} can still be resumed)"
+                    )
+                del node[leaf]
+    return out
+
+
 def changed_keys(saved: dict, current: dict, prefix: str = "") -> list[str]:
     """Dotted keys whose values differ between two nested config dicts."""
     keys = []

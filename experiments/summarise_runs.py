@@ -32,6 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from experiments import config as config_lib  # noqa: E402
 from experiments.logger import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, read_metrics  # noqa: E402
 from experiments.plot import (  # noqa: E402
     BUDGET,
@@ -73,8 +74,8 @@ def _name(run_dir: str) -> str:
 def _config(run_dir: str) -> dict:
     path = os.path.join(run_dir, CONFIG_FILE)
     if os.path.isfile(path):
-        with open(path) as f:
-            return yaml.safe_load(f) or {}
+        with open(path) as f:  # as a resume would read it (removed no-op fields dropped)
+            return config_lib.without_removed_keys(yaml.safe_load(f) or {})
     path = os.path.join(run_dir, SUMMARY_FILE)  # written by experiments.run at the end
     if os.path.isfile(path):
         with open(path) as f:

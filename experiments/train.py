@@ -52,6 +52,7 @@ def prepare_run_dir(cfg: config_lib.RunConfig) -> bool:
     if existing and os.path.exists(os.path.join(logdir, CONFIG_FILE)):
         with open(os.path.join(logdir, CONFIG_FILE)) as f:
             saved = yaml.safe_load(f) or {}
+        saved = config_lib.without_removed_keys(saved)
         saved = config_lib.with_new_keys(saved, config_lib.to_dict(config_lib.RunConfig()))
         changed = [
             k for k in config_lib.changed_keys(saved, current) if k not in config_lib.RESUMABLE_KEYS

@@ -63,15 +63,9 @@ class WorldModelConfig:
     kl_rep: float = 0.1  # β_rep
     free_nats: float = 1.0
     lr: float = 1e-4
-    # The decoder's last layer on this many slices of the batch (same parameters, function and
-    # gradients; 1 = a plain ConvTranspose). For GPU speed: unsplit, that layer's kernel gradient
-    # ran on a single thread block (73 ms of a 150-ms float32 batch-64 update on an H200; README).
-    # Its speed-up is not measured yet.
-    decoder_groups: int = 1
 
     def __post_init__(self):
         name = "WorldModelConfig"
-        _positive(name, decoder_groups=self.decoder_groups)
         _positive(name, cnn_depth=self.cnn_depth, deter=self.deter, hidden=self.hidden)
         _positive(name, stoch=self.stoch, classes=self.classes, units=self.units, lr=self.lr)
         _positive(name, layers=self.layers)

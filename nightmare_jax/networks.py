@@ -30,46 +30,12 @@ class Encoder(nn.Module):
         return x.reshape(lead + (-1,))
 
 
-class GroupedConvTranspose(nn.Module):
-    """`nn.ConvTranspose(features, kernel_size, strides)` ("SAME" padding) with the same parameters
-    (names, shapes, initialisers), outputs and gradients, computed on `groups` slices of the batch
-    with one broadcast copy of the kernel each. XLA then computes the kernel's gradient as a
-    grouped convolution with `groups` × more outputs: for the decoder's last layer (3 output
-    channels) the single convolution ran on one GPU thread block (README, Benchmarks)."""
-
-    features: int
-    kernel_size: tuple[int, int]
-    strides: tuple[int, int]
-    groups: int
-    dtype: jnp.dtype = jnp.float32
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        init = nn.ConvTranspose.kernel_init
-        shape = self.kernel_size + (x.shape[-1], self.features)
-        kernel = self.param("kernel", init, shape, jnp.float32).astype(self.dtype)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        x = x.astype(self.dtype)
-        batch, groups = x.shape[0], self.groups
-        if batch % groups:
-            groups = 1  # e.g. a single image at eval: nothing to split
-        slices = x.reshape((groups, batch // groups) + x.shape[1:])
-        kernels = jnp.broadcast_to(kernel, (groups,) + kernel.shape)
-        conv = lambda xi, ki: jax.lax.conv_transpose(xi, ki, self.strides, "SAME")
-        y = jax.vmap(conv)(slices, kernels)
-        return y.reshape((batch,) + y.shape[2:]) + bias.astype(self.dtype)
-
-
 class Decoder(nn.Module):
-    """Latent features[..., F] → image mean[..., S, S, 3] in [-0.5, 0.5] space (MSE target).
-
-    `out_groups` > 1 computes the last layer as a `GroupedConvTranspose` (same parameters and
-    function; only how XLA computes its kernel gradient changes)."""
+    """Latent features[..., F] → image mean[..., S, S, 3] in [-0.5, 0.5] space (MSE target)."""
 
     depth: int
     num_layers: int
     dtype: jnp.dtype = jnp.float32
-    out_groups: int = 1
 
     @nn.compact
     def __call__(self, features: jax.Array) -> jax.Array:
@@ -80,12 +46,7 @@ class Decoder(nn.Module):
         for i in reversed(range(self.num_layers - 1)):
             x = nn.ConvTranspose(self.depth * 2**i, (4, 4), strides=(2, 2), dtype=self.dtype)(x)
             x = nn.silu(nn.LayerNorm(dtype=self.dtype)(x))
-        if self.out_groups > 1:
-            name = f"ConvTranspose_{self.num_layers - 1}"  # the plain layer's name: same params
-            last = GroupedConvTranspose(3, (4, 4), (2, 2), self.out_groups, self.dtype, name=name)
-        else:
-            last = nn.ConvTranspose(3, (4, 4), strides=(2, 2), dtype=self.dtype)
-        x = last(x)
+        x = nn.ConvTranspose(3, (4, 4), strides=(2, 2), dtype=self.dtype)(x)
         return x.reshape(lead + x.shape[1:]).astype(jnp.float32)
 
 

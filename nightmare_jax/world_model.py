@@ -62,9 +62,7 @@ class WorldModel:
     @property
     def decoder(self) -> networks.Decoder:
         wm = self._wm
-        return networks.Decoder(
-            wm.cnn_depth, self.config.cnn_layers, self._dtype, wm.decoder_groups
-        )
+        return networks.Decoder(wm.cnn_depth, self.config.cnn_layers, self._dtype)
 
     @property
     def core(self) -> networks.RecurrentCore:

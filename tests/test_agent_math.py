@@ -263,31 +263,3 @@ def test_global_norm_clip_matches_optax(max_norm):
     np.testing.assert_allclose(optim.global_norm(clipped), min(max_norm, expected_norm), rtol=1e-5)
     # Same optimiser-state structure as optax's, so older checkpoints restore.
     assert jax.tree.structure(state) == jax.tree.structure(reference.init(grads))
-
-
-def test_grouped_decoder_layer_is_the_plain_one(dtype=jnp.float32):
-    # decoder_groups only changes how XLA computes the last layer: same parameters (so checkpoints
-    # load either way), same images, same gradients; a batch it does not divide falls back to 1.
-    from nightmare_jax.networks import Decoder
-
-    plain, grouped = Decoder(4, 2, dtype), Decoder(4, 2, dtype, out_groups=4)
-    features = jax.random.normal(jax.random.key(0), (2, 4, 12))  # [T, B, F] → 8 images
-    params = plain.init(jax.random.key(1), features)
-    params_grouped = grouped.init(jax.random.key(1), features)
-    assert jax.tree.structure(params) == jax.tree.structure(params_grouped)
-    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(params_grouped), strict=True):
-        np.testing.assert_array_equal(a, b)
-    tol = 1e-5 if dtype == jnp.float32 else 2e-2
-    out = plain.apply(params, features)
-    assert out.shape == (2, 4, 16, 16, 3)
-    np.testing.assert_allclose(grouped.apply(params, features), out, rtol=tol, atol=tol)
-    odd = features[:, :3]  # 6 images: not divisible by 4
-    np.testing.assert_allclose(grouped.apply(params, odd), plain.apply(params, odd), atol=tol)
-
-    def loss(p, model):
-        return jnp.mean((model.apply(p, features) - 0.1) ** 2)
-
-    g_plain = jax.grad(loss)(params, plain)
-    g_grouped = jax.grad(loss)(params, grouped)
-    for a, b in zip(jax.tree.leaves(g_plain), jax.tree.leaves(g_grouped), strict=True):
-        np.testing.assert_allclose(b, a, rtol=tol, atol=tol * 1e-2)

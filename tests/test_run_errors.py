@@ -110,3 +110,26 @@ def test_run_saved_before_a_new_field_resumes_with_its_default(tmp_path):
     (logdir / "config.yaml").write_text(yaml.safe_dump(saved))  # the old file again
     with pytest.raises(config_lib.ConfigError, match="agent.discriminator.objective: 'prob'"):
         train.prepare_run_dir(config_lib.compose([*base, "agent.discriminator.objective=log"]))
+
+
+def test_run_saved_with_a_removed_field_resumes_at_its_noop_value(tmp_path):
+    """config.yaml from when `agent.world_model.decoder_groups` existed: at 1 (the plain layer,
+    what the code does now) it resumes; at 16 it is refused by name. Only the run-dir check."""
+    import yaml
+
+    from experiments import config as config_lib
+    from experiments import train
+
+    logdir = tmp_path / "run"
+    base = ["env=point_circle1", "preset=debug", f"logdir={logdir}"]
+    train.prepare_run_dir(config_lib.compose(base))
+    saved = yaml.safe_load((logdir / "config.yaml").read_text())
+    for groups, ok in ((1, True), (16, False)):
+        saved["agent"]["world_model"]["decoder_groups"] = groups
+        (logdir / "config.yaml").write_text(yaml.safe_dump(saved))
+        if ok:
+            train.prepare_run_dir(config_lib.compose(base))
+            assert "decoder_groups" not in (logdir / "config.yaml").read_text()
+        else:
+            with pytest.raises(config_lib.ConfigError, match="decoder_groups=16.*was removed"):
+                train.prepare_run_dir(config_lib.compose(base))

@@ -5,9 +5,9 @@
 #      in bfloat16, their Perfetto traces copied to $OUT/traces/.
 #   b: the Car's missing bench_env row (N = 16,384, 64×64 pixels) and the Car's physics alone
 #      (no pixels, N = 1,024 and 16,384), which splits its time between MJX step and rendering.
-#   c: profile_train at batch 64 in bfloat16 with agent.world_model.decoder_groups=16 and 64 (the
-#      decoder's last layer on slices of the batch; unsplit its kernel gradient ran on one thread
-#      block), to compare with a's bfloat16 profile.
+#   (c, run 2026-12-16 on an H100, profiled the decoder_groups option: the world-model update
+#   took 100 ms at G = 16 and 64 against 56.6 ms unsplit; the option was removed. Its JSON is
+#   benchmarks/results/profile_b64_bf16_g{16,64}_h100.json, the unsplit one profile_b64_bfloat16_h100.json.)
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = a ]; then
@@ -24,13 +24,6 @@ if [ "$1" = a ]; then
       cp $(ls -t $(find /tmp/prof_$dtype/$part -name perfetto_trace.json.gz) | head -1) \
         $OUT/traces/$dtype/$part.json.gz 2>/dev/null
     done
-  done
-elif [ "$1" = c ]; then
-  for groups in 16 64; do
-    timeout $(((590 - SECONDS) / (groups == 16 ? 2 : 1))) python -m experiments.profile_train \
-      agent.batch_size=64 agent.compute_dtype=bfloat16 agent.world_model.decoder_groups=$groups \
-      repeats=3 trace_dir=/tmp/prof_g$groups out=$OUT/profile_b64_bf16_g$groups.json 2>&1 \
-      | grep -v warp | tail -14
   done
 else
   timeout $((400 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \

@@ -3,7 +3,18 @@
 num_envs: 32
 image_size: 64
 action_repeat: 2
-# κ = 10 (the spec's default is 1): with κ = 1 the reward head predicted a constant on the CPU runs;
-# results/point_circle1 and results/car_circle1 were trained with 10.
 agent:
+  # Batch 64 × 64 at train ratio 64 (one update per lockstep step of 32 envs × action repeat 2) with
+  # bfloat16 activations (parameters, losses, optimiser in float32): 545 env steps/s on one H100
+  # against 200 at batch 16 in float32 (README, Benchmarks). Batch 16 makes 4× more, smaller updates
+  # per env step and incurred less training cost early (results/point_circle1/), at 2.7× the time.
+  batch_size: 64
+  compute_dtype: bfloat16
+  # κ = 10 (the spec's default is 1): with κ = 1 the reward head predicted a constant on the CPU
+  # runs; every paper-scale run in results/ was trained with 10.
   world_model: {reward_multiplier: 10.0}
+  # λ_p floored at 1 (spec: λ_min = 0, λ_0 = 0.001; the authors' prototype clamps to [0.1, 1.2]).
+  # At λ_p = 0 the safe actor's loss keeps no cost term: once the shield held the cost estimate
+  # under the budget, λ_p fell to 0 and one eval cost 196 (results/point_circle1_b64_bf16/); with
+  # the floor, eval cost ≤ 6.8 from 324k to 485k env steps (results/point_circle1_b64_bf16_lmin1/).
+  lagrange: {minimum: 1.0, initial: 1.0}
