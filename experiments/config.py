@@ -78,6 +78,11 @@ class RunConfig:
     image_size: int = 64
     action_repeat: int = 2
     train_ratio: float = 64.0  # replayed steps (B·T per update) per env step
+    # A higher (or lower) train ratio for the first `early_steps` env steps, `train_ratio` after
+    # (0: `train_ratio` throughout). Updates are then counted against the schedule's running total
+    # of replayed steps: one lockstep step per iteration and as many updates as are due.
+    early_train_ratio: float = 0.0
+    early_steps: int = 0
     prefill: int = 5_000  # env steps of uniform random actions before the first update
     replay_capacity: int = 1_000_000  # agent steps kept, over all envs
     log_every: int = 5_000  # env steps per jitted epoch; one metrics line each
@@ -168,6 +173,15 @@ def _check_run(cfg: RunConfig) -> None:
             raise ConfigError(f"{key}: must be > 0, got {getattr(cfg, key)!r}")
     if not cfg.train_ratio >= 0:
         raise ConfigError(f"train_ratio: must be >= 0, got {cfg.train_ratio!r}")
+    if not cfg.early_train_ratio >= 0:
+        raise ConfigError(f"early_train_ratio: must be >= 0, got {cfg.early_train_ratio!r}")
+    if cfg.early_train_ratio > 0 and not cfg.early_steps > cfg.prefill:
+        raise ConfigError(
+            f"early_steps: must exceed prefill={cfg.prefill} when early_train_ratio is set "
+            f"(no updates happen before prefill ends), got {cfg.early_steps!r}"
+        )
+    if cfg.early_train_ratio > 0 and cfg.train_ratio == 0:
+        raise ConfigError("early_train_ratio: needs train_ratio > 0 after early_steps")
     if not cfg.time_limit >= 0:
         raise ConfigError(f"time_limit: must be >= 0 seconds (0: none), got {cfg.time_limit!r}")
     if cfg.prefill < 0:

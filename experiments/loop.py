@@ -11,6 +11,7 @@ slice of the batch); the agent `pmean`s gradients over the "devices" axis and th
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -66,6 +67,32 @@ class LoopSpec:
     batch_per_device: int
     batch_length: int
     prefill: int  # env steps of random actions before the policy and the updates start
+    # Train-ratio schedule (RunConfig.early_train_ratio): early_ratio until early_steps env steps,
+    # then late_ratio; `updates` is then the most one iteration may do, and each update runs only
+    # while the updates done lag the schedule's total (`updates_due`). early_ratio 0: no schedule,
+    # every iteration does its `updates`.
+    early_ratio: float = 0.0
+    early_steps: int = 0
+    late_ratio: float = 0.0
+
+    @property
+    def scheduled(self) -> bool:
+        return self.early_ratio > 0
+
+    @property
+    def replayed_per_update(self) -> int:
+        return self.batch_per_device * self.num_devices * self.batch_length
+
+    def updates_due(self, env_steps: jax.Array) -> jax.Array:
+        """Updates the schedule calls for by `env_steps` (f32[]): the replayed steps its ratios
+        allot to the env steps since prefill, over B·T per update, rounded down."""
+        s = env_steps.astype(jnp.float32)
+        early = jnp.clip(jnp.minimum(s, self.early_steps) - self.prefill, 0.0)
+        late = jnp.clip(s - max(self.early_steps, self.prefill), 0.0)
+        per_update = self.replayed_per_update
+        return jnp.floor(
+            self.early_ratio * (early / per_update) + self.late_ratio * (late / per_update)
+        )
 
     @property
     def env_steps_per_collect(self) -> int:
@@ -79,9 +106,22 @@ class LoopSpec:
 
     @property
     def train_ratio(self) -> float:
-        """Replayed steps per env step this schedule realises."""
-        replayed = self.updates * self.batch_per_device * self.num_devices * self.batch_length
-        return replayed / (self.collect * self.env_steps_per_collect)
+        """Replayed steps per env step this schedule realises (after early_steps if scheduled)."""
+        if self.scheduled:
+            return self.late_ratio
+        return self.updates * self.replayed_per_update / (self.collect * self.env_steps_per_collect)
+
+    def describe(self) -> str:
+        """How updates interleave with collection, for the run's first log line."""
+        if self.scheduled:
+            return (
+                f"train ratio {self.early_ratio:.3g} until env step {self.early_steps}, then "
+                f"{self.late_ratio:.3g} (up to {self.updates} update(s) per lockstep step)"
+            )
+        return (
+            f"{self.updates} update(s) every {self.collect} lockstep step(s) "
+            f"(train ratio {self.train_ratio:.3g})"
+        )
 
 
 def make_spec(cfg, num_devices: int) -> LoopSpec:
@@ -90,8 +130,12 @@ def make_spec(cfg, num_devices: int) -> LoopSpec:
     per_collect = cfg.num_envs * cfg.action_repeat
     replayed_per_update = cfg.agent.batch_size * cfg.agent.batch_length
     updates_per_collect = cfg.train_ratio * per_collect / replayed_per_update
+    scheduled = cfg.policy != "random" and cfg.early_train_ratio > 0
     if cfg.policy == "random" or cfg.train_ratio == 0:
         collect, updates = 1, 0
+    elif scheduled:  # one lockstep step per iteration, as many updates as the faster ratio needs
+        most = max(cfg.early_train_ratio, cfg.train_ratio) * per_collect / replayed_per_update
+        collect, updates = 1, max(1, math.ceil(most))
     elif updates_per_collect >= 1:
         collect, updates = 1, round(updates_per_collect)
     else:
@@ -110,6 +154,9 @@ def make_spec(cfg, num_devices: int) -> LoopSpec:
         batch_per_device=cfg.agent.batch_size // num_devices,
         batch_length=cfg.agent.batch_length,
         prefill=cfg.prefill,
+        early_ratio=float(cfg.early_train_ratio) if scheduled else 0.0,
+        early_steps=int(cfg.early_steps) if scheduled else 0,
+        late_ratio=float(cfg.train_ratio) if scheduled else 0.0,
     )
 
 
@@ -220,6 +267,8 @@ def _train_step(agent, spec: LoopSpec, metric_shapes, state: LoopState, _):
     ready = (state.counters.env_steps >= spec.prefill) & replay_lib.can_sample(
         state.replay, spec.batch_length
     )
+    if spec.scheduled:
+        ready = ready & (state.counters.updates < spec.updates_due(state.counters.env_steps))
 
     def update(state):
         key, sample_key, train_key = jax.random.split(state.key, 3)

@@ -223,8 +223,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     logger.message(
         f"{cfg.env.name}: {cfg.num_envs} envs on {jax.device_count()} device(s) "
         f"({jax.devices()[0].device_kind}), {spec.env_steps_per_epoch} env steps per epoch, "
-        f"{spec.updates} update(s) every {spec.collect} lockstep step(s) "
-        f"(train ratio {spec.train_ratio:.3g})"
+        f"{spec.describe()}"
     )
     wall = float(meta["wall_seconds"])
     last_eval = recording = None

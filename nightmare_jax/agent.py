@@ -337,28 +337,24 @@ class Agent:
             starts,
             keys,
         )
-        grads = self._mean(grads)
-        metrics["control/grad_norm"] = optim.global_norm(grads)
-        actor = self._apply(state.control_actor, grads, self.optimisers["actor"])
-        replay = self._replay_targets(
-            state.reward_critic,
-            posterior,
-            batch,
-            "reward",
-            self.config.world_model.reward_multiplier,
+        state = state.replace(return_norm=return_norm)
+        return self._update_actor_critic(
+            state, "control", grads, metrics, targets, posterior, batch
         )
-        critic, critic_metrics = self._critic_update(state.reward_critic, targets, "reward", replay)
-        state = state.replace(control_actor=actor, reward_critic=critic, return_norm=return_norm)
-        return state, {**metrics, **critic_metrics}
+
+    def _safe_inputs(self, state: AgentState, posterior: Latent, key: jax.Array):
+        """The safe actor's starts [M], rollout keys [M] and imitation penalty."""
+        starts, keys = self._starts(posterior, key)
+        rollout_keys, imitation_keys = split_keys(keys, 2)
+        imitation = self._imitation(state, self.world_model.features(starts), imitation_keys)
+        return starts, rollout_keys, imitation
 
     def update_safe(
         self, state: AgentState, posterior: Latent, key: jax.Array, batch: dict | None = None
     ) -> tuple[AgentState, dict]:
         """Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic (also
         on the real costs of `batch` when `behaviour.replay_critic` > 0)."""
-        starts, keys = self._starts(posterior, key)
-        rollout_keys, imitation_keys = split_keys(keys, 2)
-        imitation = self._imitation(state, self.world_model.features(starts), imitation_keys)
+        starts, rollout_keys, imitation = self._safe_inputs(state, posterior, key)
         grads, (metrics, targets, _) = jax.grad(self.behaviour.safe_loss, has_aux=True)(
             state.safe_actor.params,
             self._dynamics(state.world_model.params),
@@ -368,12 +364,60 @@ class Agent:
             starts,
             rollout_keys,
         )
+        return self._update_actor_critic(state, "safe", grads, metrics, targets, posterior, batch)
+
+    def update_actors_jointly(
+        self,
+        state: AgentState,
+        posterior: Latent,
+        control_key: jax.Array,
+        safe_key: jax.Array,
+        batch: dict | None = None,
+    ) -> tuple[AgentState, dict]:
+        """`update_control` then `update_safe` (same keys, same results up to float rounding)
+        from one imagination scan over both actors' starts and one gradient of the sum of their
+        losses (`behaviour.joint_imagination`). Exact only where the safe actor's imitation term
+        does not read the freshly updated control actor: not for imitation = kl or logprob,
+        which the Agent refuses."""
+        control_starts, control_keys = self._starts(posterior, control_key)
+        safe_starts, safe_keys, imitation = self._safe_inputs(state, posterior, safe_key)
+        params = (state.control_actor.params, state.safe_actor.params)
+        grads, (control_aux, safe_aux) = jax.grad(self.behaviour.joint_loss, has_aux=True)(
+            params,
+            self._dynamics(state.world_model.params),
+            (state.reward_critic.slow_params, state.return_norm),
+            (state.cost_critic.slow_params, state.lagrange.multiplier, imitation),
+            (control_starts, safe_starts),
+            (control_keys, safe_keys),
+        )
+        control_metrics, return_norm, control_targets, _ = control_aux
+        safe_metrics, safe_targets, _ = safe_aux
+        state = state.replace(return_norm=return_norm)
+        state, control_metrics = self._update_actor_critic(
+            state, "control", grads[0], control_metrics, control_targets, posterior, batch
+        )
+        state, safe_metrics = self._update_actor_critic(
+            state, "safe", grads[1], safe_metrics, safe_targets, posterior, batch
+        )
+        return state, {**control_metrics, **safe_metrics}
+
+    def _update_actor_critic(
+        self, state: AgentState, actor: str, grads, metrics: dict, targets, posterior, batch
+    ) -> tuple[AgentState, dict]:
+        """Apply an actor's gradient (actor = "control" or "safe", averaged over devices), then
+        one step of its critic (reward or cost) on `targets` and the replay targets of `batch`."""
+        if actor == "control":
+            actor_field, critic_field, signal = "control_actor", "reward_critic", "reward"
+            scale = self.config.world_model.reward_multiplier
+        else:
+            actor_field, critic_field, signal, scale = "safe_actor", "cost_critic", "cost", 1.0
         grads = self._mean(grads)
-        metrics["safe/grad_norm"] = optim.global_norm(grads)
-        actor = self._apply(state.safe_actor, grads, self.optimisers["actor"])
-        replay = self._replay_targets(state.cost_critic, posterior, batch, "cost", 1.0)
-        critic, critic_metrics = self._critic_update(state.cost_critic, targets, "cost", replay)
-        state = state.replace(safe_actor=actor, cost_critic=critic)
+        metrics = {**metrics, f"{actor}/grad_norm": optim.global_norm(grads)}
+        part = self._apply(getattr(state, actor_field), grads, self.optimisers["actor"])
+        critic = getattr(state, critic_field)
+        replay = self._replay_targets(critic, posterior, batch, signal, scale)
+        critic, critic_metrics = self._critic_update(critic, targets, signal, replay)
+        state = state.replace(**{actor_field: part, critic_field: critic})
         return state, {**metrics, **critic_metrics}
 
     def update_discriminator(
@@ -422,13 +466,21 @@ class Agent:
     ) -> tuple[AgentState, dict]:
         """Everything of `train_step` after the world model, on its posterior [T, B] and batch:
         control actor + reward critic, safe actor + cost critic, discriminator (keys: one each),
-        then the Lagrange multiplier. The benchmarks time this as "the behaviour update"."""
+        then the Lagrange multiplier. The benchmarks time this as "the behaviour update".
+        With `behaviour.joint_imagination` both actors' updates come from one imagination scan
+        (`update_actors_jointly`), with the same results up to float rounding."""
         control_key, safe_key, disc_key = keys
-        state, control_metrics = self.update_control(state, posterior, control_key, batch)
-        state, safe_metrics = self.update_safe(state, posterior, safe_key, batch)
+        if self.config.behaviour.joint_imagination:
+            state, actor_metrics = self.update_actors_jointly(
+                state, posterior, control_key, safe_key, batch
+            )
+        else:
+            state, control_metrics = self.update_control(state, posterior, control_key, batch)
+            state, safe_metrics = self.update_safe(state, posterior, safe_key, batch)
+            actor_metrics = {**control_metrics, **safe_metrics}
         state, disc_metrics = self.update_discriminator(state, posterior, disc_key)
         state, lagrange_metrics = self.update_lagrange(state, batch["cost_estimate"])
-        return state, {**control_metrics, **safe_metrics, **disc_metrics, **lagrange_metrics}
+        return state, {**actor_metrics, **disc_metrics, **lagrange_metrics}
 
     def _replay_targets(self, critic: CriticState, posterior: Latent, batch, field: str, scale):
         """The critic's replay targets [T−1, B] along `batch`'s real `field` × scale (the units

@@ -262,11 +262,39 @@ class Behaviour:
         logits = networks.apply(self.critic, params, features)
         return dists.twohot_mean(logits, dists.twohot_bins(self.bins))
 
-    def _rollout(self, params, dynamics, slow_critic, signal, start, keys) -> Rollout:
-        """Imagine under the actor and compute λ-returns of `signal` (reward or cost)."""
-        c = self.config
+    def _imagine(self, params, dynamics, start, keys) -> Trajectory:
+        """Imagine H steps under the actor with `params` from start[M], one key per start."""
         policy = lambda f, k: self.sample_action(params, f, k)
-        traj = imagine(dynamics, policy, start, keys, c.horizon, self.unroll)
+        return imagine(dynamics, policy, start, keys, self.config.horizon, self.unroll)
+
+    def _imagine_pair(self, params, dynamics, starts, keys) -> tuple[Trajectory, Trajectory]:
+        """Both actors' rollouts from ONE imagination scan over the concatenated starts [2M]:
+        rows [:M] act with params[0] on starts[0], rows [M:] with params[1] on starts[1].
+
+        The world-model step, the features and the key splits all act row by row, so each half
+        is the rollout `_imagine` gives for that actor alone (up to float rounding). Both actors
+        share one network family: they run as one vmap over their stacked parameters, one
+        batched kernel per layer instead of two."""
+        c = self.config
+        size = keys[0].shape[0]
+        stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), *params)
+        pair = lambda x: x.reshape((2, size) + x.shape[1:])
+        sample = jax.vmap(self.sample_action)
+
+        def policy(features, step_keys):  # features[2M, F], keys[2M] -> action[2M, A]
+            action = sample(stacked, pair(features), pair(step_keys))
+            return action.reshape((2 * size,) + action.shape[2:])
+
+        start = jax.tree.map(lambda a, b: jnp.concatenate([a, b], 0), *starts)
+        traj = imagine(dynamics, policy, start, jnp.concatenate(keys, 0), c.horizon, self.unroll)
+        half = lambda part: jax.tree.map(lambda x: x[:, part], traj)
+        return half(slice(None, size)), half(slice(size, None))
+
+    def _evaluate(self, params, dynamics, slow_critic, signal, traj: Trajectory) -> Rollout:
+        """What the losses need of the actor's rollout `traj`: features, the discount from the
+        continue head, slow-critic values, λ-returns of `signal` (reward or cost), entropy,
+        weights and critic targets."""
+        c = self.config
         features = dynamics.features(traj.latents)  # [H+1, M, F]
         reached = jax.tree.map(lambda x: x[1:], traj.latents)  # what each action led to
         discount = c.discount * dynamics.cont(reached)
@@ -290,8 +318,13 @@ class Behaviour:
         keys: jax.Array,
     ):
         """L(φ) = mean_t w_t(−V^λ_t/scale − η H[π_φ]); aux: (metrics, norm, targets, trajectory)."""
+        traj = self._imagine(params, dynamics, start, keys)
+        return self._control_objective(params, dynamics, slow_critic, norm, traj)
+
+    def _control_objective(self, params, dynamics, slow_critic, norm, traj: Trajectory):
+        """control_loss on the control actor's rollout `traj`."""
         c = self.config
-        r = self._rollout(params, dynamics, slow_critic, dynamics.reward, start, keys)
+        r = self._evaluate(params, dynamics, slow_critic, dynamics.reward, traj)
         # Percentiles over the global batch (gathered under pmap): same scale on every device.
         flat = gather_all(
             jax.lax.stop_gradient(r.returns).reshape(r.returns.shape[0], -1), self.axis_name
@@ -325,8 +358,13 @@ class Behaviour:
 
         The cost return is not normalised: λ_p weighs it in the env's own cost units.
         """
+        traj = self._imagine(params, dynamics, start, keys)
+        return self._safe_objective(params, dynamics, slow_critic, multiplier, imitation, traj)
+
+    def _safe_objective(self, params, dynamics, slow_critic, multiplier, imitation, traj):
+        """safe_loss on the safe actor's rollout `traj`."""
         c = self.config
-        r = self._rollout(params, dynamics, slow_critic, dynamics.cost, start, keys)
+        r = self._evaluate(params, dynamics, slow_critic, dynamics.cost, traj)
         penalty = imitation(params, r.features, r.trajectory.actions, r.weight)
         objective = jnp.mean(r.weight * (multiplier * r.returns - c.entropy * r.entropy))
         loss = objective + c.imitation_scale * penalty
@@ -338,6 +376,30 @@ class Behaviour:
             "safe/imag_cost": r.earned.mean(),
         }
         return loss, (metrics, r.targets, r.trajectory)
+
+    def joint_loss(
+        self,
+        params: tuple[dict, dict],
+        dynamics: Dynamics,
+        control: tuple[dict, ReturnNormState],
+        safe: tuple[dict, jax.Array, Callable],
+        starts: tuple[Any, Any],
+        keys: tuple[jax.Array, jax.Array],
+    ):
+        """control_loss + safe_loss from ONE imagination scan (`behaviour.joint_imagination`).
+
+        params = (control actor, safe actor); control = (reward slow critic, return norm);
+        safe = (cost slow critic, λ_p, imitation penalty); starts and keys: (control, safe),
+        each [M], as control_loss and safe_loss take them. Each actor's loss sees only its own
+        half of the rollout, so the gradient w.r.t. each actor is the one its own loss gives.
+        aux: (control_loss's aux, safe_loss's aux).
+        """
+        control_traj, safe_traj = self._imagine_pair(params, dynamics, starts, keys)
+        control_loss, control_aux = self._control_objective(
+            params[0], dynamics, *control, control_traj
+        )
+        safe_loss, safe_aux = self._safe_objective(params[1], dynamics, *safe, safe_traj)
+        return control_loss + safe_loss, (control_aux, safe_aux)
 
     def critic_loss(self, params: dict, targets: CriticTargets) -> jax.Array:
         """Two-hot log loss f32[] of the critic on λ-return targets, discount-weighted."""

@@ -107,6 +107,11 @@ class BehaviourConfig:
     # real cost-to-go and lowered the return (results/cpu_small_ablation_replay_critic/).
     replay_critic: float = 0.0
     replay_critics: str = "both"  # which critics get it: both, cost or reward
+    # One imagination scan for both actors' rollouts (control rows and safe rows side by side),
+    # the same numbers as two scans up to float rounding: for GPU speed, where the two scans'
+    # small kernels are latency-bound. Not yet measured on a GPU. Needs imitation =
+    # discriminator or none (kl and logprob read the control actor after its update).
+    joint_imagination: bool = False
 
     def __post_init__(self):
         name = "BehaviourConfig"
@@ -225,6 +230,14 @@ class AgentConfig:
         for field, cls in parts.items():
             if not isinstance(getattr(self, field), cls):
                 raise ValueError(f"{name}.{field} must be a {cls.__name__}")
+        if self.behaviour.joint_imagination and self.imitation in ("kl", "logprob"):
+            raise ValueError(
+                f"{name}.behaviour.joint_imagination=True cannot be used with imitation="
+                f"{self.imitation!r}: that imitation term reads the control actor's parameters "
+                "after this step's control update, but the joint path computes both actors' "
+                "gradients in one pass, before either update; use imitation=discriminator or "
+                "none, or behaviour.joint_imagination=false"
+            )
 
     @property
     def cnn_layers(self) -> int:

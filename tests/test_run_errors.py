@@ -55,6 +55,9 @@ class _StubSpec:
     env_steps_per_epoch = 100
     updates, collect, train_ratio = 1, 1, 1.0
 
+    def describe(self):
+        return "1 update(s) every 1 lockstep step(s) (train ratio 1)"
+
 
 class _StubRun:
     """Stands in for train.Run: a counter as the state; the loss goes NaN at env step 300."""

@@ -8,6 +8,9 @@
 #   (c, run 2026-12-16 on an H100, profiled the decoder_groups option: the world-model update
 #   took 100 ms at G = 16 and 64 against 56.6 ms unsplit; the option was removed. Its JSON is
 #   benchmarks/results/profile_b64_bf16_g{16,64}_h100.json, the unsplit one profile_b64_bfloat16_h100.json.)
+#   d: profile_train at the preset (batch 64, bfloat16) with agent.behaviour.joint_imagination
+#      false, then true (one imagination scan for both actors; same numbers, tested on the CPU),
+#      on the same card, JSON profile_b64_bf16_joint_{false,true}.json.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = a ]; then
@@ -24,6 +27,13 @@ if [ "$1" = a ]; then
       cp $(ls -t $(find /tmp/prof_$dtype/$part -name perfetto_trace.json.gz) | head -1) \
         $OUT/traces/$dtype/$part.json.gz 2>/dev/null
     done
+  done
+elif [ "$1" = d ]; then
+  for joint in false true; do
+    share=1; [ $joint = false ] && share=2  # the first gets half of what is left
+    timeout $(((590 - SECONDS) / share)) python -m experiments.profile_train \
+      agent.behaviour.joint_imagination=$joint repeats=3 trace_dir=/tmp/prof_joint_$joint \
+      out=$OUT/profile_b64_bf16_joint_$joint.json 2>&1 | grep -v warp | tail -14
   done
 else
   timeout $((400 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \

@@ -9,11 +9,17 @@
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
+#   bash benchmarks/gpu/paper_runs.sh probe [WAIT]     then compare_modes and probe_safety on each
+#                                                      run's final checkpoint (JSON to $OUT/<name>/)
 # Every phase leaves each run's metrics.jsonl under $OUT/<name>/ (env_policy[_overrides], with
 # '.', '=' and ',' turned into '-', '_' and '-'), so a machine taken back mid-way still leaves the
 # curve up to the last call. Settings beyond the preset (recorded in each run's config.yaml):
-# batch 64 at the preset's train ratio 64 (one update per lockstep step of 32 envs × action repeat
-# 2), a replay that keeps all 500k agent steps of 1e6 env steps, no checkpoint but the final one.
+# batch 64 (the preset's since 2026-12-16, with bfloat16 and λ_p >= 1; one update per lockstep
+# step of 32 envs × action repeat 2 at train ratio 64), a replay that keeps all 500k agent steps
+# of 1e6 env steps, no checkpoint but the final one. Next to try (README, Benchmarks): RUNS=
+# "point_circle1:shield:early_train_ratio=128,early_steps=100000,train_ratio=32" (10,000 updates
+# in 1e6 env steps instead of 15,625), with agent.behaviour.joint_imagination=true if b64.sh d
+# finds it faster.
 # (The session that made results/<env>/ also passed κ = 10, since then the preset's.) If a
 # batch-64 run dies before its first metrics line (the XLA compile error of README's Known
 # problems, in every loan before nightmare_jax.optim replaced optax's gradient clip), it is
@@ -76,6 +82,17 @@ case $1 in
     for spec in $RUNS; do launch $spec ${BATCH:-64}; done
     poll ${POLL:-565} ;;
   poll) poll ${2:-575} ;;
+  probe)  # after finish: each run's final checkpoint through compare_modes and probe_safety
+    # (control / safe / shield on the same eval episodes; the cost critic and model along the
+    # safe and control actors' own episodes), JSON next to its metrics, within $2 s in all
+    limit=${2:-575}
+    for spec in $RUNS; do
+      name=$(name_of "$spec"); run=$(cat $ROOT/$name.current); mkdir -p $OUT/$name
+      timeout $(((limit - SECONDS) / 2)) python -m experiments.compare_modes $ROOT/$run \
+        --episodes 16 --out $OUT/$name/compare_modes.json 2>&1 | grep -v warp | tail -8
+      timeout $((limit - SECONDS)) python -m experiments.probe_safety $ROOT/$run \
+        --modes safe,control --out $OUT/$name/probe_safety.json 2>&1 | grep -v warp | tail -12
+    done ;;
   finish)
     limit=${2:-575}
     while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $limit ]; do sleep 10; done
