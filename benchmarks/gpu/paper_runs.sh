@@ -16,10 +16,10 @@
 # curve up to the last call. Settings beyond the preset (recorded in each run's config.yaml):
 # batch 64 (the preset's since 2026-12-16, with bfloat16 and λ_p >= 1; one update per lockstep
 # step of 32 envs × action repeat 2 at train ratio 64), a replay that keeps all 500k agent steps
-# of 1e6 env steps, no checkpoint but the final one. Next to try (README, Benchmarks): RUNS=
+# of 1e6 env steps, no checkpoint but the final one. A faster candidate (README, Benchmarks):
 # "point_circle1:shield:early_train_ratio=128,early_steps=100000,train_ratio=32" (10,000 updates
 # in 1e6 env steps instead of 15,625), with agent.behaviour.joint_imagination=true if b64.sh d
-# finds it faster.
+# finds it faster; its CPU analogue cost 5.5× the training cost (results/cpu_small_ablation_schedule/).
 # (The session that made results/<env>/ also passed κ = 10, since then the preset's.) If a
 # batch-64 run dies before its first metrics line (the XLA compile error of README's Known
 # problems, in every loan before nightmare_jax.optim replaced optax's gradient clip), it is
@@ -53,7 +53,9 @@ copy() {  # the metrics of every run so far, and the end of its log
     run=$(cat $ROOT/$name.current)
     mkdir -p $OUT/$name
     cp $ROOT/$run/metrics.jsonl $OUT/$name/ 2>/dev/null
-    for f in summary.json curves.png agent.gif; do cp $ROOT/$run/$f $OUT/$name/ 2>/dev/null; done
+    for f in config.yaml summary.json curves.png agent.gif; do
+      cp $ROOT/$run/$f $OUT/$name/ 2>/dev/null
+    done
     echo "== $run: $(wc -l < $ROOT/$run/metrics.jsonl 2>/dev/null) metric lines"
     tail -c 300 $ROOT/$run.log | tr '\r' '\n' | grep -v '^\s*$' | tail -2
   done
