@@ -254,12 +254,12 @@ def without_removed_keys(saved: dict) -> dict:
     out = dict(saved)
     for dotted, noop in REMOVED_KEYS.items():
         *parents, leaf = dotted.split(".")
-        node, path = out, []
+        node = out
         for part in parents:
             if not isinstance(node.get(part), dict):
                 break
             node[part] = dict(node[part])  # copy on the way down: `saved` stays as it was
-            node, path = node[part], path + [part]
+            node = node[part]
         else:
             if leaf in node:
                 if node[leaf] != noop:

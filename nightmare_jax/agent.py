@@ -378,7 +378,7 @@ class Agent:
         from one imagination scan over both actors' starts and one gradient of the sum of their
         losses (`behaviour.joint_imagination`). Exact only where the safe actor's imitation term
         does not read the freshly updated control actor: not for imitation = kl or logprob,
-        which the Agent refuses."""
+        which AgentConfig refuses."""
         control_starts, control_keys = self._starts(posterior, control_key)
         safe_starts, safe_keys, imitation = self._safe_inputs(state, posterior, safe_key)
         params = (state.control_actor.params, state.safe_actor.params)
@@ -484,10 +484,10 @@ class Agent:
 
     def _replay_targets(self, critic: CriticState, posterior: Latent, batch, field: str, scale):
         """The critic's replay targets [T−1, B] along `batch`'s real `field` × scale (the units
-        of the world model's head), or None when the replay value loss is off."""
+        of the world model's head), or None when the replay value loss is off for all critics
+        or for this one (`field`, "reward" or "cost", is its name in `replay_critics`)."""
         c = self.config.behaviour
-        critic_name = "reward" if field == "reward" else "cost"
-        if batch is None or c.replay_critic == 0 or c.replay_critics not in ("both", critic_name):
+        if batch is None or c.replay_critic == 0 or c.replay_critics not in ("both", field):
             return None
         features = jax.lax.stop_gradient(self.world_model.features(posterior))
         value = self.behaviour.critic_mean(critic.slow_params, features)
