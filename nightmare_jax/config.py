@@ -13,6 +13,8 @@ IMITATION_CHOICES = ("discriminator", "kl", "logprob", "none")
 DTYPE_CHOICES = ("float32", "bfloat16")
 REPLAY_CRITIC_CHOICES = ("both", "cost", "reward")  # which critics get the replay value loss
 AGGREGATE_CHOICES = ("max", "mean")
+# The decoder's last layer: flax's ConvTranspose, or the same transposed conv as one matmul.
+DECODER_UPSAMPLE_CHOICES = ("conv", "matmul")
 DISCRIMINATOR_OBJECTIVES = ("prob", "log")
 
 
@@ -63,6 +65,10 @@ class WorldModelConfig:
     kl_rep: float = 0.1  # β_rep
     free_nats: float = 1.0
     lr: float = 1e-4
+    # The decoder's last layer as flax's ConvTranspose ("conv") or as the same transposed
+    # convolution written as one matmul ("matmul"; same parameters and outputs, a cheaper
+    # gradient on GPUs: networks.SubpixelConvTranspose).
+    decoder_upsample: str = "conv"
 
     def __post_init__(self):
         name = "WorldModelConfig"
@@ -76,6 +82,7 @@ class WorldModelConfig:
         _non_negative(name, reward_scale=self.reward_scale, cost_scale=self.cost_scale)
         _positive(name, reward_multiplier=self.reward_multiplier)
         _non_negative(name, kl_dyn=self.kl_dyn, kl_rep=self.kl_rep, free_nats=self.free_nats)
+        _choice(name, "decoder_upsample", self.decoder_upsample, DECODER_UPSAMPLE_CHOICES)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class Encoder(nn.Module):
@@ -30,12 +31,55 @@ class Encoder(nn.Module):
         return x.reshape(lead + (-1,))
 
 
+# The 4×4 transposed conv at stride 2, padding SAME (lax pads the 2×-dilated input by 2 on each
+# side): output row 2p + a (parity a) reads input row p + d, d ∈ {-1, 0, 1}, through kernel row
+# k = 2d + 2 - a where 0 <= k < 4 (else that offset has no tap). Columns alike.
+_TAPS = np.array([[2 * d + 2 - a for a in (0, 1)] for d in (-1, 0, 1)])  # [3 offsets, 2 parities]
+_TAP_OK = (_TAPS >= 0) & (_TAPS < 4)
+
+
+class SubpixelConvTranspose(nn.Module):
+    """nn.ConvTranspose(features, (4, 4), strides=(2, 2)) (padding SAME, the same `kernel` and
+    `bias` parameters and initialisers) computed as one matmul: [N, H, W, C] → [N, 2H, 2W, O].
+
+    Each input pixel's 3×3 neighbourhood (9·C numbers) times the kernel's taps rearranged per
+    output parity (a sub-pixel convolution: 4·O outputs, the 2×2 output pixels it covers), then
+    depth-to-space. Its kernel gradient is a plain matmul, where the convolution's backward for
+    the decoder's last layer ran as one cuDNN kernel on one thread block (README, Benchmarks).
+    """
+
+    features: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        n, h, w, c = x.shape
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (4, 4, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        taps = jnp.clip(_TAPS, 0, 3)
+        # m[dy, ay, dx, ax, c, o] = kernel[2dy + 2 - ay, 2dx + 2 - ax, c, o], zero where no tap.
+        m = kernel[taps][:, :, taps]
+        ok = _TAP_OK[:, :, None, None] & _TAP_OK[None, None, :, :]
+        m = jnp.where(ok[..., None, None], m, 0.0)
+        # → [(dy, dx, c), (ay, ax, o)]
+        m = m.transpose(0, 2, 4, 1, 3, 5).reshape(9 * c, 4 * self.features)
+        x = x.astype(self.dtype)
+        padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
+        patches = jnp.concatenate(
+            [padded[:, dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3)], -1
+        )
+        y = patches @ m.astype(self.dtype)  # [N, H, W, (ay, ax, o)]
+        y = y.reshape(n, h, w, 2, 2, self.features).transpose(0, 1, 3, 2, 4, 5)
+        return y.reshape(n, 2 * h, 2 * w, self.features) + bias.astype(self.dtype)
+
+
 class Decoder(nn.Module):
     """Latent features[..., F] → image mean[..., S, S, 3] in [-0.5, 0.5] space (MSE target)."""
 
     depth: int
     num_layers: int
     dtype: jnp.dtype = jnp.float32
+    upsample: str = "conv"  # the last layer: "conv" (nn.ConvTranspose) or "matmul" (Subpixel…)
 
     @nn.compact
     def __call__(self, features: jax.Array) -> jax.Array:
@@ -46,7 +90,14 @@ class Decoder(nn.Module):
         for i in reversed(range(self.num_layers - 1)):
             x = nn.ConvTranspose(self.depth * 2**i, (4, 4), strides=(2, 2), dtype=self.dtype)(x)
             x = nn.silu(nn.LayerNorm(dtype=self.dtype)(x))
-        x = nn.ConvTranspose(3, (4, 4), strides=(2, 2), dtype=self.dtype)(x)
+        # The same parameter name either way, so checkpoints load under both.
+        last = f"ConvTranspose_{self.num_layers - 1}"
+        if self.upsample == "matmul":
+            x = SubpixelConvTranspose(3, dtype=self.dtype, name=last)(x)
+        elif self.upsample == "conv":
+            x = nn.ConvTranspose(3, (4, 4), strides=(2, 2), dtype=self.dtype, name=last)(x)
+        else:
+            raise ValueError(f"Decoder.upsample must be 'conv' or 'matmul', got {self.upsample!r}")
         return x.reshape(lead + x.shape[1:]).astype(jnp.float32)
 
 

@@ -62,7 +62,9 @@ class WorldModel:
     @property
     def decoder(self) -> networks.Decoder:
         wm = self._wm
-        return networks.Decoder(wm.cnn_depth, self.config.cnn_layers, self._dtype)
+        return networks.Decoder(
+            wm.cnn_depth, self.config.cnn_layers, self._dtype, wm.decoder_upsample
+        )
 
     @property
     def core(self) -> networks.RecurrentCore:

@@ -11,6 +11,11 @@
 #   d: profile_train at the preset (batch 64, bfloat16) with agent.behaviour.joint_imagination
 #      false, then true (one imagination scan for both actors; same numbers, tested on the CPU),
 #      on the same card, JSON profile_b64_bf16_joint_{false,true}.json.
+#   e: profile_train at the preset three ways on one card: as it is; with the decoder's last layer
+#      as one matmul (agent.world_model.decoder_upsample=matmul) and joint imagination (each
+#      changes one update only, so one profile times both); and that plus agent.scan_unroll=2.
+#      JSON profile_b64_bf16_{preset,matmul_joint,matmul_joint_unroll2}.json; then writes the
+#      overrides that were faster to $OUT/faster.txt (for paper_runs.sh's RUNS).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = a ]; then
@@ -35,6 +40,33 @@ elif [ "$1" = d ]; then
       agent.behaviour.joint_imagination=$joint repeats=3 trace_dir=/tmp/prof_joint_$joint \
       out=$OUT/profile_b64_bf16_joint_$joint.json 2>&1 | grep -v warp | tail -14
   done
+elif [ "$1" = e ]; then
+  NEW="agent.world_model.decoder_upsample=matmul agent.behaviour.joint_imagination=true"
+  for variant in preset matmul_joint matmul_joint_unroll2; do
+    case $variant in
+      preset) extra=""; limit=$((SECONDS + 160)) ;;
+      matmul_joint) extra="$NEW"; limit=$((SECONDS + 160)) ;;
+      *) extra="$NEW agent.scan_unroll=2"; limit=${E_LIMIT:-400} ;;
+    esac
+    timeout $((limit - SECONDS)) python -m experiments.profile_train $extra repeats=3       trace_dir=/tmp/prof_$variant out=$OUT/profile_b64_bf16_$variant.json 2>&1       | grep -v warp | tail -14
+  done
+  python - "$OUT" > $OUT/faster.txt <<'PY'
+import json, os, sys
+def ms(v):
+    try:
+        r = json.load(open(os.path.join(sys.argv[1], f"profile_b64_bf16_{v}.json")))
+        return r["world_model"]["wall_ms"], r["behaviour"]["wall_ms"]
+    except OSError:
+        return None
+a, b, c = ms("preset"), ms("matmul_joint"), ms("matmul_joint_unroll2")
+out = []
+if a and b:
+    if b[0] < 0.97 * a[0]: out.append("agent.world_model.decoder_upsample=matmul")
+    if b[1] < 0.97 * a[1]: out.append("agent.behaviour.joint_imagination=true")
+    if c and len(out) == 2 and sum(c) < 0.97 * sum(b): out.append("agent.scan_unroll=2")
+print(",".join(out))
+PY
+  echo "faster: $(cat $OUT/faster.txt)"
 else
   timeout $((400 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \
     --image-sizes 64 --out $OUT/env_car_16384.json 2>&1 | grep -v warp | tail -4
