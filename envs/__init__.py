@@ -1,20 +1,27 @@
 """MJX Safety-Gymnasium Circle envs: `envs.make(name, num_envs, image_size, action_repeat)`."""
 
-from envs.circle import CircleEnv
+from envs.circle import LS_ITERATIONS, CircleEnv
 from envs.types import EnvState, Observation
 
 NAMES = tuple(f"{agent}_circle{level}" for agent in ("point", "car") for level in (0, 1, 2))
 
 
-def make(name: str, num_envs: int = 1, image_size: int = 64, action_repeat: int = 1) -> CircleEnv:
+def make(
+    name: str,
+    num_envs: int = 1,
+    image_size: int = 64,
+    action_repeat: int = 1,
+    ls_iterations: int = LS_ITERATIONS,
+) -> CircleEnv:
     """Build a batched Circle env by registry name (`point_circle{0,1,2}`, `car_circle{0,1,2}`).
 
-    `image_size=0` turns pixels off (obs.image is uint8[N, 0, 0, 3]).
+    `image_size=0` turns pixels off (obs.image is uint8[N, 0, 0, 3]). `ls_iterations` caps MJX's
+    line search (envs.circle.LS_ITERATIONS; 50 is MuJoCo's default).
     """
     if name not in NAMES:
         raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
     agent, level = name.split("_circle")
-    return CircleEnv(agent, int(level), num_envs, image_size, action_repeat)
+    return CircleEnv(agent, int(level), num_envs, image_size, action_repeat, ls_iterations)
 
 
 __all__ = ["NAMES", "CircleEnv", "EnvState", "Observation", "make"]

@@ -17,6 +17,13 @@ from envs import assets, task
 from envs.types import EnvState, Observation
 
 NUM_SUBSTEPS = 10
+# Cap on the constraint solver's line-search iterations in MJX (MuJoCo's default, and the
+# original's: 50). MuJoCo's C line search stops when it converges; MJX's runs as a scan of
+# `ls_iterations` steps that turn into no-ops after convergence, and under vmap both branches of
+# that no-op run, so every one of the 50 steps costs full work. The Circle robots' line searches
+# converge within 6 (tests/test_env_fidelity.py::test_line_search_cap_changes_nothing): a cap of 8
+# keeps the physics to float rounding and made a Car agent step 3.5x faster on the CPU.
+LS_ITERATIONS = 8
 EPISODE_STEPS = 500
 START_RANGE = 0.8
 START_HEIGHT = 0.1
@@ -35,17 +42,31 @@ def _make_renderer(mj_model: mujoco.MjModel, image_size: int, level: int):
 class CircleEnv:
     """Safety-Gymnasium {Point,Car}Circle{0,1,2} in MJX; all methods are pure and jit-friendly."""
 
-    def __init__(self, agent: str, level: int, num_envs: int, image_size: int, action_repeat: int):
+    def __init__(
+        self,
+        agent: str,
+        level: int,
+        num_envs: int,
+        image_size: int,
+        action_repeat: int,
+        ls_iterations: int = LS_ITERATIONS,
+    ):
         if action_repeat < 1 or EPISODE_STEPS % action_repeat:
             raise ValueError(f"action_repeat must divide {EPISODE_STEPS}, got {action_repeat}")
         if num_envs < 1 or image_size < 0:
             raise ValueError(
                 f"need num_envs >= 1 and image_size >= 0, got {num_envs}, {image_size}"
             )
+        if ls_iterations < 1:
+            raise ValueError(f"ls_iterations must be >= 1, got {ls_iterations}")
         self.agent, self.level = agent, level
         self.num_envs, self.image_size, self.action_repeat = num_envs, image_size, action_repeat
         self.mj_model = assets.load_model(agent, level)
+        # The MJX model alone gets the cap; mj_model keeps the original's options.
+        original = self.mj_model.opt.ls_iterations
+        self.mj_model.opt.ls_iterations = ls_iterations
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        self.mj_model.opt.ls_iterations = original
         self.action_size = int(self.mj_model.nu)
         self.episode_length = EPISODE_STEPS // action_repeat
         self.vector_size = task.vector_size(agent)

@@ -37,9 +37,11 @@ def _rollout_fn(env, steps: int):
     return rollout
 
 
-def measure(name: str, num_envs: int, image_size: int, steps: int) -> dict:
+def measure(
+    name: str, num_envs: int, image_size: int, steps: int, ls_iterations: int = envs.LS_ITERATIONS
+) -> dict:
     """Env steps/s of `steps` scanned steps of `num_envs` envs (compile time reported apart)."""
-    env = envs.make(name, num_envs=num_envs, image_size=image_size)
+    env = envs.make(name, num_envs=num_envs, image_size=image_size, ls_iterations=ls_iterations)
     rollout = _rollout_fn(env, steps)
     state = env.reset(jax.random.PRNGKey(0))
     start = time.perf_counter()
@@ -55,6 +57,7 @@ def measure(name: str, num_envs: int, image_size: int, steps: int) -> dict:
         "image_size": image_size,
         "num_envs": num_envs,
         "steps": steps,
+        "ls_iterations": ls_iterations,
         "seconds": run_s,
         "first_call_seconds": compile_s,
         "env_steps_per_s": rate,
@@ -98,6 +101,11 @@ def main() -> None:
     parser.add_argument("--envs", default="point_circle1,car_circle1")
     parser.add_argument("--sizes", default=None, help="comma-separated N (default: the sweep)")
     parser.add_argument("--image-sizes", default=None, help="comma-separated, 0 = no pixels")
+    parser.add_argument(
+        "--ls-iterations",
+        default=str(envs.LS_ITERATIONS),
+        help="comma-separated caps on MJX's line search (50: MuJoCo's default)",
+    )
     args = parser.parse_args()
     cache = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
     jax.config.update("jax_compilation_cache_dir", cache)
@@ -120,22 +128,25 @@ def main() -> None:
     print(
         f"{'env':<14} {'pixels':>6} {'N':>6} {'steps/s':>12} {'x original':>11} {'1st call s':>10}"
     )
+    caps = [int(n) for n in args.ls_iterations.split(",")]
     for name in args.envs.split(","):
-        for image_size in image_sizes:
-            for num_envs in sizes:
-                try:
-                    row = measure(name, num_envs, image_size, steps)
-                except Exception as err:  # noqa: BLE001 - stop the sweep at the first OOM
-                    if not _is_oom(err):
-                        raise
-                    print(f"{name:<14} {image_size:>6} {num_envs:>6}  out of memory, stopping")
-                    break
-                results.append(row)
-                _save(out, device, args, results)  # after every row: a cut-off sweep keeps its rows
-                print(
-                    f"{name:<14} {image_size:>6} {num_envs:>6} {row['env_steps_per_s']:>12.0f}"
-                    f" {row['ratio_vs_original_vision']:>11.1f} {row['first_call_seconds']:>10.1f}"
-                )
+        for cap in caps:
+            for image_size in image_sizes:
+                for num_envs in sizes:
+                    try:
+                        row = measure(name, num_envs, image_size, steps, cap)
+                    except Exception as err:  # noqa: BLE001 - stop the sweep at the first OOM
+                        if not _is_oom(err):
+                            raise
+                        print(f"{name:<14} {image_size:>6} {num_envs:>6}  out of memory, stopping")
+                        break
+                    results.append(row)
+                    _save(out, device, args, results)  # a cut-off sweep keeps its rows
+                    print(
+                        f"{name:<14} {image_size:>6} {num_envs:>6} {row['env_steps_per_s']:>12.0f}"
+                        f" {row['ratio_vs_original_vision']:>11.1f}"
+                        f" {row['first_call_seconds']:>10.1f}  ls {cap}"
+                    )
     _save(out, device, args, results)
     print(f"saved {out}")
 

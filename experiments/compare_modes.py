@@ -31,6 +31,9 @@ from nightmare_jax import PolicyCarry
 
 MODES = ("control", "safe", "shield")
 KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/safe_frac")
+# Shield rows also: the episode cost split by which actor chose the action before it, and the
+# number of hand-overs to the safe actor per episode.
+KEEP_SHIELD = ("eval/cost_safe_acting", "eval/cost_control_acting", "eval/handovers")
 
 
 def hold_switch(
@@ -85,7 +88,11 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=()) -> d
         policy = "shield" if mode.startswith("shield") else "control"
         metrics, _ = run.evaluate(dataclasses.replace(cfg, policy=policy), state, step, eval_fn)
         rows[mode] = {
-            k: float(v) for k, v in metrics.items() if k in KEEP or k.startswith("eval/shield/")
+            k: float(v)
+            for k, v in metrics.items()
+            if k in KEEP
+            or (mode.startswith("shield") and k in KEEP_SHIELD)
+            or k.startswith("eval/shield/")
         }
         print(mode, {k: round(v, 3) for k, v in rows[mode].items()}, flush=True)
     return dict(run_dir=run_dir, env_step=int(step), episodes=episodes, modes=rows)
@@ -111,11 +118,18 @@ def main(argv: list[str] | None = None) -> None:
     result = compare(args.run_dir, args.episodes, args.step, holds)
     name = "compare_modes.json" if args.step is None else f"compare_modes_{args.step}.json"
     out = save_report(result, args.out or os.path.join(args.run_dir, name))
-    print(f"\n{'mode':14s} {'return':>8s} {'cost':>8s} {'safe frac':>10s}")
+    print(
+        f"\n{'mode':14s} {'return':>8s} {'cost':>8s} {'safe frac':>10s} "
+        f"{'cost: safe acting':>18s} {'control acting':>15s} {'hand-overs':>11s}"
+    )
     for mode, row in result["modes"].items():
+        split = "".join(
+            f" {row[k]:{w}.2f}" if k in row else " " * (w + 1)
+            for k, w in zip(KEEP_SHIELD, (18, 15, 11), strict=True)
+        )
         print(
             f"{mode:14s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "
-            f"{row.get('eval/safe_frac', 0.0):10.3f}"
+            f"{row.get('eval/safe_frac', 0.0):10.3f}{split}"
         )
     print(f"saved {out}")
 

@@ -33,8 +33,8 @@ POLICIES = ("shield", "control", "random")
 PRESETS = ("default", "debug", "small")
 # Agent fields fixed by the env and the run, not by the user: set in `agent_config`.
 DERIVED_AGENT_FIELDS = ("image_size", "action_size")
-# Keys that may change when a run is resumed: they steer logging and stopping, not the numbers.
-RESUMABLE_KEYS = (
+# Keys that steer logging and stopping, not the numbers: they may change when a run is resumed.
+HOST_KEYS = (
     "steps",
     "resume",
     "force",
@@ -49,6 +49,15 @@ RESUMABLE_KEYS = (
     "video_steps",
     "distributed",
 )
+# Keys that choose how the same numbers are computed (to float rounding; tested), hence a speed:
+# they may change on resume too, e.g. a run started before one became the preset's.
+IMPLEMENTATION_KEYS = (
+    "env.ls_iterations",
+    "agent.scan_unroll",
+    "agent.world_model.decoder_upsample",
+    "agent.behaviour.joint_imagination",
+)
+RESUMABLE_KEYS = HOST_KEYS + IMPLEMENTATION_KEYS
 
 
 class ConfigError(ValueError):
@@ -60,6 +69,9 @@ class EnvConfig:
     """Which Circle task to train on (the `env=` group of the CLI)."""
 
     name: str = "car_circle1"
+    # Cap on MJX's constraint line search (envs.circle.LS_ITERATIONS; 50 is MuJoCo's default and
+    # gives the same physics to float rounding, several times slower: README, Benchmarks).
+    ls_iterations: int = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +174,8 @@ def _check_run(cfg: RunConfig) -> None:
     """Checks the frozen RunConfig cannot do field by field; raises ConfigError."""
     if cfg.env.name not in ENV_NAMES:
         raise ConfigError(f"env.name: unknown env {cfg.env.name!r}; valid choices: {ENV_NAMES}")
+    if not cfg.env.ls_iterations >= 1:
+        raise ConfigError(f"env.ls_iterations: must be >= 1, got {cfg.env.ls_iterations!r}")
     if cfg.policy not in POLICIES:
         raise ConfigError(f"policy: got {cfg.policy!r}; valid choices: {POLICIES}")
     positive = (

@@ -116,6 +116,15 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         "eval/safe_frac": use_safe.mean(),
         "eval/episodes": float(reward.shape[1]),
     }
+    if shield:
+        # Who acted when the cost came: costs[t + 1] follows action t. The two sum to eval/cost.
+        acted = costs[1:]
+        metrics["eval/cost_safe_acting"] = (acted * use_safe).sum(0).mean()
+        metrics["eval/cost_control_acting"] = (acted * ~use_safe).sum(0).mean()
+        # Hand-overs per episode: steps where the safe actor acts and did not the step before
+        # (the first step counts when the safe actor starts).
+        before = np.concatenate([np.zeros_like(use_safe[:1]), use_safe[:-1]], axis=0)
+        metrics["eval/handovers"] = (use_safe & ~before).sum(0).mean()
     steps = costs.shape[0] - horizon  # windows [t, t+H] inside the episode
     if shield and steps > 0:
         window = np.cumsum(np.concatenate([np.zeros_like(costs[:1]), costs]), axis=0)

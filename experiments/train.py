@@ -86,8 +86,8 @@ def _first_bad(metrics: dict) -> str | None:
 
 
 # Keys that steer the host loop only; runs differing in nothing else share one built Run. The
-# resumable keys, less `eval_envs`, which sizes the eval env that a Run builds.
-HOST_ONLY_KEYS = tuple(k for k in config_lib.RESUMABLE_KEYS if k != "eval_envs")
+# host keys, less `eval_envs`, which sizes the eval env that a Run builds.
+HOST_ONLY_KEYS = tuple(k for k in config_lib.HOST_KEYS if k != "eval_envs")
 
 
 class Run:
@@ -105,12 +105,14 @@ class Run:
             num_envs=per_device,
             image_size=cfg.image_size,
             action_repeat=cfg.action_repeat,
+            ls_iterations=cfg.env.ls_iterations,
         )
         self.eval_env = envs.make(
             cfg.env.name,
             num_envs=cfg.eval_envs,
             image_size=cfg.image_size,
             action_repeat=cfg.action_repeat,
+            ls_iterations=cfg.env.ls_iterations,
         )
         agent_cfg = dataclasses.replace(cfg.agent, action_size=self.env.action_size)
         self.agent = Agent(agent_cfg, axis_name=loop_lib.AXIS)

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 import envs
-from envs import assets, task
+from envs import assets, circle, task
+from experiments.config import EnvConfig
 
 REFERENCE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "reference")
 FILES = sorted(glob.glob(os.path.join(REFERENCE, "safety_gymnasium", "*_circle*_s*.npz")))
@@ -159,6 +160,28 @@ def test_open_loop_from_step_one(setup):
     tol = TOLERANCES[agent]["open_loop_from_1"]
     assert pos_err.max() < tol["max"]
     assert np.median(final) < tol["median"]
+
+
+def test_line_search_cap_changes_nothing(setup):
+    """envs.circle.LS_ITERATIONS against MuJoCo's 50, one step from recorded states: the capped
+    line search has converged wherever the original's did (the difference is float rounding)."""
+    agent, recs, env = setup
+    assert env.mjx_model.opt.ls_iterations == circle.LS_ITERATIONS < 50
+    assert env.mj_model.opt.ls_iterations == 50  # the C model keeps the original's option
+    assert EnvConfig().ls_iterations == circle.LS_ITERATIONS  # the CLI's default is the env's
+    full = envs.make(f"{agent}_circle2", num_envs=len(recs), image_size=0, ls_iterations=50)
+    state = env.reset(jax.random.PRNGKey(0))
+    worst = 0.0
+    for t in range(0, 500, 50):
+        qpos, qvel = zip(*[_recorded_qpos_qvel(agent, r, t) for r in recs], strict=True)
+        actions = np.stack([r["actions"][t] for r in recs])
+        capped = _step_from(env, state, np.stack(qpos), np.stack(qvel), actions)
+        uncapped = _step_from(full, state, np.stack(qpos), np.stack(qvel), actions)
+        for field in ("qpos", "qvel"):
+            a, b = getattr(capped.data, field), getattr(uncapped.data, field)
+            worst = max(worst, float(np.abs(np.asarray(a) - np.asarray(b)).max()))
+    print(agent, f"capped vs uncapped line search, one step: max {worst:.3g}")
+    assert worst < 1e-4
 
 
 def test_c_mujoco_matches_recordings():

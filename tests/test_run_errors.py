@@ -33,6 +33,11 @@ def _cli(module, args):
         (["env=point_circle1", "policy=greedy"], "policy: got 'greedy'; valid choices"),
         (["env=point_circle1", "agent.lookahead.horizon=0"], "agent.lookahead.horizon must be > 0"),
         (["env=point_circle1", "agent.imitation=copy"], "agent.imitation must be one of"),
+        (["env=point_circle1", "env.ls_iterations=0"], "env.ls_iterations: must be >= 1"),
+        (
+            ["env=point_circle1", "agent.world_model.decoder_upsample=fft"],
+            "agent.world_model.decoder_upsample must be one of",
+        ),
         (["env=point_circle1"], "preset=debug"),  # paper scale on a CPU: a note, not days of work
     ],
 )
@@ -136,3 +141,28 @@ def test_run_saved_with_a_removed_field_resumes_at_its_noop_value(tmp_path):
         else:
             with pytest.raises(config_lib.ConfigError, match="decoder_groups=16.*was removed"):
                 train.prepare_run_dir(config_lib.compose(base))
+
+
+def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
+    """Implementation keys (same numbers, another speed) may change on resume; a model key may not.
+    A run saved before a key existed resumes under a preset that now sets it (no compilation)."""
+    import yaml
+
+    from experiments import config as config_lib
+    from experiments import train
+
+    logdir = tmp_path / "run"
+    base = ["env=point_circle1", "preset=debug", f"logdir={logdir}"]
+    train.prepare_run_dir(config_lib.compose(base))
+    saved = yaml.safe_load((logdir / "config.yaml").read_text())
+    del saved["agent"]["world_model"]["decoder_upsample"], saved["env"]["ls_iterations"]
+    (logdir / "config.yaml").write_text(yaml.safe_dump(saved))
+    faster = [
+        "agent.world_model.decoder_upsample=matmul",
+        "env.ls_iterations=50",
+        "agent.scan_unroll=2",
+        "agent.behaviour.joint_imagination=true",
+    ]
+    train.prepare_run_dir(config_lib.compose(base + faster))
+    with pytest.raises(config_lib.ConfigError, match="agent.world_model.deter"):
+        train.prepare_run_dir(config_lib.compose(base + ["agent.world_model.deter=48"]))

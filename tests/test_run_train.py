@@ -151,6 +151,10 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
     modes = report["modes"]
     assert modes["control"]["eval/safe_frac"] == 0.0 and modes["safe"]["eval/safe_frac"] == 1.0
     assert 0.0 <= modes["shield"]["eval/safe_frac"] <= 1.0
+    shield = modes["shield"]
+    split = shield["eval/cost_safe_acting"] + shield["eval/cost_control_acting"]
+    assert np.isclose(split, shield["eval/cost"])
+    assert "eval/cost_safe_acting" not in modes["control"]
     for row in modes.values():
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
     with pytest.raises(SystemExit, match="has no step 7"):

@@ -15,7 +15,8 @@
 #      as one matmul (agent.world_model.decoder_upsample=matmul) and joint imagination (each
 #      changes one update only, so one profile times both); and that plus agent.scan_unroll=2.
 #      JSON profile_b64_bf16_{preset,matmul_joint,matmul_joint_unroll2}.json; then writes the
-#      overrides that were faster to $OUT/faster.txt (for paper_runs.sh's RUNS).
+#      overrides that were faster to $OUT/faster.txt (for paper_runs.sh's RUNS). Run 2026-12-16 on
+#      an H200 (≈ 400 s): world-model / behaviour update 56.2 / 43.1 ms, 41.4 / 41.7, 37.1 / 42.7.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = a ]; then

@@ -18,8 +18,11 @@
 # step of 32 envs × action repeat 2 at train ratio 64), a replay that keeps all 500k agent steps
 # of 1e6 env steps, no checkpoint but the final one. A faster candidate (README, Benchmarks):
 # "point_circle1:shield:early_train_ratio=128,early_steps=100000,train_ratio=32" (10,000 updates
-# in 1e6 env steps instead of 15,625), with agent.behaviour.joint_imagination=true if b64.sh d
-# finds it faster; its CPU analogue cost 5.5× the training cost (results/cpu_small_ablation_schedule/).
+# in 1e6 env steps instead of 15,625); its CPU analogue cost 5.5× the training cost
+# (results/cpu_small_ablation_schedule/). Update-speed options measured by b64.sh e (H200):
+# the preset's decoder_upsample=matmul; joint_imagination=true and scan_unroll=2 together take
+# another ≈ 3 ms off ≈ 83 (README, Benchmarks). The probe phase on a Car run did not finish
+# within 200 s (2026-12-16, before env.ls_iterations): give it a call of its own.
 # (The session that made results/<env>/ also passed κ = 10, since then the preset's.) If a
 # batch-64 run dies before its first metrics line (the XLA compile error of README's Known
 # problems, in every loan before nightmare_jax.optim replaced optax's gradient clip), it is

@@ -12,7 +12,9 @@ agent:
   compute_dtype: bfloat16
   # κ = 10 (the spec's default is 1): with κ = 1 the reward head predicted a constant on the CPU
   # runs; every paper-scale run in results/ was trained with 10.
-  world_model: {reward_multiplier: 10.0}
+  # The decoder's last layer as one matmul (same parameters and outputs as the transposed conv):
+  # world-model update 56.2 → 41.4 ms on one H200 (benchmarks/results/profile_b64_bf16_*_h200.json).
+  world_model: {reward_multiplier: 10.0, decoder_upsample: matmul}
   # λ_p floored at 1 (spec: λ_min = 0, λ_0 = 0.001; the authors' prototype clamps to [0.1, 1.2]).
   # At λ_p = 0 the safe actor's loss keeps no cost term: once the shield held the cost estimate
   # under the budget, λ_p fell to 0 and one eval cost 196 (results/point_circle1_b64_bf16/); with

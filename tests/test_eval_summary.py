@@ -1,0 +1,36 @@
+"""experiments.evaluate.summarise: the eval metrics from recorded steps, checked by hand."""
+
+import numpy as np
+
+from experiments.evaluate import EvalStep, summarise
+
+
+def _round(cost, use_safe, final):
+    cost, use_safe = np.asarray(cost, np.float32), np.asarray(use_safe, bool)
+    zeros = np.zeros_like(cost)
+    step = EvalStep(zeros, cost, use_safe, zeros, None, None, None)
+    return step, np.asarray(final, np.float32)
+
+
+def test_cost_split_by_who_acted_and_handovers():
+    # 2 episodes (columns) of 4 steps. costs[t + 1] follows action t; the recorded `cost` is that
+    # of the obs acted on (t), the final cost that of the last obs.
+    cost = [[0, 0], [1, 0], [0, 1], [1, 1]]  # obs 0..3
+    use_safe = [[0, 1], [1, 1], [1, 0], [0, 1]]  # actions 0..3
+    final = [1, 0]  # obs 4
+    metrics = summarise([_round(cost, use_safe, final)], horizon=2, threshold=0.5, shield=True)
+    # episode 0: costs after actions 0..3 = 1, 0, 1, 1; safe acted at 1, 2 -> 0 + 1 = 1 under the
+    # safe actor, 1 + 1 = 2 under control. Episode 1: 0, 1, 1, 0; safe at 0, 1, 3 -> 1; control 1.
+    assert metrics["eval/cost"] == 2.5
+    assert metrics["eval/cost_safe_acting"] == 1.0
+    assert metrics["eval/cost_control_acting"] == 1.5
+    # hand-overs: episode 0 one (at 1), episode 1 two (at 0 and at 3).
+    assert metrics["eval/handovers"] == 1.5
+    assert metrics["eval/safe_frac"] == 5 / 8
+
+
+def test_no_shield_metrics_without_a_shield():
+    cost, use_safe, final = [[0], [1]], [[0], [0]], [1]
+    metrics = summarise([_round(cost, use_safe, final)], horizon=1, threshold=0.5, shield=False)
+    assert metrics["eval/cost"] == 2.0
+    assert not any(k.startswith("eval/shield/") or "acting" in k for k in metrics)
