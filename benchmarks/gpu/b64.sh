@@ -17,6 +17,9 @@
 #      JSON profile_b64_bf16_{preset,matmul_joint,matmul_joint_unroll2}.json; then writes the
 #      overrides that were faster to $OUT/faster.txt (for paper_runs.sh's RUNS). Run 2026-12-16 on
 #      an H200 (≈ 400 s): world-model / behaviour update 56.2 / 43.1 ms, 41.4 / 41.7, 37.1 / 42.7.
+#   f: the line-search cap on the GPU: bench_env for car_circle1 and point_circle1 at N = 32 (the
+#      preset's training envs) and 1,024, 64×64 pixels, env.ls_iterations 50 (MuJoCo's, what every
+#      GPU row before 2026-12-16 ran) against 8 (the default since), JSON env_ls_cap.json.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = a ]; then
@@ -41,6 +44,10 @@ elif [ "$1" = d ]; then
       agent.behaviour.joint_imagination=$joint repeats=3 trace_dir=/tmp/prof_joint_$joint \
       out=$OUT/profile_b64_bf16_joint_$joint.json 2>&1 | grep -v warp | tail -14
   done
+elif [ "$1" = f ]; then
+  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1,point_circle1 \
+    --sizes 32,1024 --image-sizes 64 --ls-iterations 8,50 --out $OUT/env_ls_cap.json 2>&1 \
+    | grep -v warp | tail -12
 elif [ "$1" = e ]; then
   NEW="agent.world_model.decoder_upsample=matmul agent.behaviour.joint_imagination=true"
   for variant in preset matmul_joint matmul_joint_unroll2; do
