@@ -20,9 +20,11 @@ NUM_SUBSTEPS = 10
 # Cap on the constraint solver's line-search iterations in MJX (MuJoCo's default, and the
 # original's: 50). MuJoCo's C line search stops when it converges; MJX's runs as a scan of
 # `ls_iterations` steps that turn into no-ops after convergence, and under vmap both branches of
-# that no-op run, so every one of the 50 steps costs full work. The Circle robots' line searches
-# converge within 6 (tests/test_env_fidelity.py::test_line_search_cap_changes_nothing): a cap of 8
-# keeps the physics to float rounding and made a Car agent step 3.5x faster on the CPU.
+# that no-op run, so every one of the 50 steps costs full work. Capped at 6, 8 or 12, 300 random
+# Car agent steps stayed within 2.6e-5 of the cap of 50 (Point: bit-identical), at 4 they ended
+# 0.5 m off; one step from every recorded state is bit-identical at 8 and 50
+# (tests/test_env_fidelity.py::test_line_search_cap_changes_nothing). At 8 the Car ran 4x faster
+# on the CPU (benchmarks/results/env_ls_cap_cpu.json).
 LS_ITERATIONS = 8
 EPISODE_STEPS = 500
 START_RANGE = 0.8

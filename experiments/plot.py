@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import textwrap
 
 import matplotlib
 
@@ -33,6 +34,15 @@ def check_run_dirs(run_dirs: list[str]) -> None:
         raise FileNotFoundError("not a run directory (no metrics.jsonl): " + ", ".join(missing))
 
 
+LABEL_WIDTH = 40  # characters per legend line: a long run name wraps instead of widening the plot
+
+
+def run_label(run_dir: str) -> str:
+    """A run's legend label: its directory's base name, wrapped at LABEL_WIDTH characters."""
+    name = os.path.basename(os.path.normpath(run_dir)) or run_dir
+    return "\n".join(textwrap.wrap(name, LABEL_WIDTH, break_long_words=True)) or name
+
+
 def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     """Write the return / cost curves of `run_dirs` to the PNG `out`; returns its path."""
     check_run_dirs(run_dirs)
@@ -40,7 +50,7 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     for index, run_dir in enumerate(run_dirs):
         records = read_metrics(run_dir)
         color = f"C{index % 10}"
-        label = os.path.basename(os.path.normpath(run_dir)) or run_dir
+        label = run_label(run_dir)
         for ax, key in ((ax_return, "return"), (ax_cost, "cost")):
             steps, values = _series(records, f"episode/{key}")
             if steps:

@@ -345,9 +345,34 @@ class Agent:
     def _safe_inputs(self, state: AgentState, posterior: Latent, key: jax.Array):
         """The safe actor's starts [M], rollout keys [M] and imitation penalty."""
         starts, keys = self._starts(posterior, key)
+        if self.config.behaviour.safe_control_starts > 0:
+            keys, led_keys = split_keys(keys, 2)
+            starts = self._control_led_starts(state, starts, led_keys)
         rollout_keys, imitation_keys = split_keys(keys, 2)
         imitation = self._imitation(state, self.world_model.features(starts), imitation_keys)
         return starts, rollout_keys, imitation
+
+    def _control_led_starts(self, state: AgentState, starts: Latent, keys: jax.Array) -> Latent:
+        """`starts` [M] with n = round(safe_control_starts · M) rows, spread evenly over them,
+        replaced by where the control actor leads: the latent at a uniformly drawn step 1..H of a
+        control-actor rollout from that row (stop-gradiented)."""
+        m = keys.shape[0]
+        n = int(round(self.config.behaviour.safe_control_starts * m))
+        if n == 0:
+            return starts
+        rows = (jnp.arange(n) * m) // n
+        rollout_keys, step_keys = split_keys(keys[rows], 2)
+        head = jax.tree.map(lambda x: x[rows], starts)
+        traj = self.behaviour._imagine(
+            jax.lax.stop_gradient(state.control_actor.params),
+            self._dynamics(jax.lax.stop_gradient(state.world_model.params)),
+            head,
+            rollout_keys,
+        )
+        horizon = traj.actions.shape[0]
+        steps = jax.vmap(lambda k: jax.random.randint(k, (), 1, horizon + 1))(step_keys)
+        led = jax.tree.map(lambda x: jax.lax.stop_gradient(x[steps, jnp.arange(n)]), traj.latents)
+        return jax.tree.map(lambda a, b: a.at[rows].set(b.astype(a.dtype)), starts, led)
 
     def update_safe(
         self, state: AgentState, posterior: Latent, key: jax.Array, batch: dict | None = None

@@ -1,4 +1,4 @@
-"""experiments.evaluate.summarise: the eval metrics from recorded steps, checked by hand."""
+"""experiments.evaluate.summarise (eval metrics from recorded steps, by hand); plot labels."""
 
 import numpy as np
 
@@ -34,3 +34,13 @@ def test_no_shield_metrics_without_a_shield():
     metrics = summarise([_round(cost, use_safe, final)], horizon=1, threshold=0.5, shield=False)
     assert metrics["eval/cost"] == 2.0
     assert not any(k.startswith("eval/shield/") or "acting" in k for k in metrics)
+
+
+def test_long_run_names_wrap_in_the_legend():
+    from experiments.plot import LABEL_WIDTH, run_label
+
+    assert run_label("runs/shield_rc/") == "shield_rc"
+    long = "car_circle1_shield_agent-world_model-decoder_upsample_matmul-agent-scan_unroll_2_b64"
+    lines = run_label(f"/tmp/runs/{long}").split("\n")
+    assert len(lines) > 1 and all(len(line) <= LABEL_WIDTH for line in lines)
+    assert "".join(lines).replace(" ", "") == long.replace(" ", "")
