@@ -363,7 +363,7 @@ class Agent:
         rows = (jnp.arange(n) * m) // n
         rollout_keys, step_keys = split_keys(keys[rows], 2)
         head = jax.tree.map(lambda x: x[rows], starts)
-        traj = self.behaviour._imagine(
+        traj = self.behaviour.rollout(
             jax.lax.stop_gradient(state.control_actor.params),
             self._dynamics(jax.lax.stop_gradient(state.world_model.params)),
             head,

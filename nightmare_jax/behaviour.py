@@ -262,7 +262,7 @@ class Behaviour:
         logits = networks.apply(self.critic, params, features)
         return dists.twohot_mean(logits, dists.twohot_bins(self.bins))
 
-    def _imagine(self, params, dynamics, start, keys) -> Trajectory:
+    def rollout(self, params, dynamics, start, keys) -> Trajectory:
         """Imagine H steps under the actor with `params` from start[M], one key per start."""
         policy = lambda f, k: self.sample_action(params, f, k)
         return imagine(dynamics, policy, start, keys, self.config.horizon, self.unroll)
@@ -272,7 +272,7 @@ class Behaviour:
         rows [:M] act with params[0] on starts[0], rows [M:] with params[1] on starts[1].
 
         The world-model step, the features and the key splits all act row by row, so each half
-        is the rollout `_imagine` gives for that actor alone (up to float rounding). Both actors
+        is the rollout `rollout` gives for that actor alone (up to float rounding). Both actors
         share one network family: they run as one vmap over their stacked parameters, one
         batched kernel per layer instead of two."""
         c = self.config
@@ -318,7 +318,7 @@ class Behaviour:
         keys: jax.Array,
     ):
         """L(φ) = mean_t w_t(−V^λ_t/scale − η H[π_φ]); aux: (metrics, norm, targets, trajectory)."""
-        traj = self._imagine(params, dynamics, start, keys)
+        traj = self.rollout(params, dynamics, start, keys)
         return self._control_objective(params, dynamics, slow_critic, norm, traj)
 
     def _control_objective(self, params, dynamics, slow_critic, norm, traj: Trajectory):
@@ -358,7 +358,7 @@ class Behaviour:
 
         The cost return is not normalised: λ_p weighs it in the env's own cost units.
         """
-        traj = self._imagine(params, dynamics, start, keys)
+        traj = self.rollout(params, dynamics, start, keys)
         return self._safe_objective(params, dynamics, slow_critic, multiplier, imitation, traj)
 
     def _safe_objective(self, params, dynamics, slow_critic, multiplier, imitation, traj):

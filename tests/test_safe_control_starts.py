@@ -41,7 +41,7 @@ def test_half_the_rows_move_to_where_the_control_actor_leads(setup):
     from nightmare_jax.keys import split_keys
 
     rollout_keys, step_keys = split_keys(keys[rows], 2)
-    traj = agent.behaviour._imagine(
+    traj = agent.behaviour.rollout(
         state.control_actor.params,
         agent._dynamics(state.world_model.params),
         jax.tree.map(lambda x: x[rows], starts),
