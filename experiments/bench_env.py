@@ -9,6 +9,7 @@ CPU core, ../shared/anchors.md). `--quick` runs tiny sizes (about a minute on a 
 
 import argparse
 import datetime
+import itertools
 import json
 import os
 import time
@@ -129,24 +130,22 @@ def main() -> None:
         f"{'env':<14} {'pixels':>6} {'N':>6} {'steps/s':>12} {'x original':>11} {'1st call s':>10}"
     )
     caps = [int(n) for n in args.ls_iterations.split(",")]
-    for name in args.envs.split(","):
-        for cap in caps:
-            for image_size in image_sizes:
-                for num_envs in sizes:
-                    try:
-                        row = measure(name, num_envs, image_size, steps, cap)
-                    except Exception as err:  # noqa: BLE001 - stop the sweep at the first OOM
-                        if not _is_oom(err):
-                            raise
-                        print(f"{name:<14} {image_size:>6} {num_envs:>6}  out of memory, stopping")
-                        break
-                    results.append(row)
-                    _save(out, device, args, results)  # a cut-off sweep keeps its rows
-                    print(
-                        f"{name:<14} {image_size:>6} {num_envs:>6} {row['env_steps_per_s']:>12.0f}"
-                        f" {row['ratio_vs_original_vision']:>11.1f}"
-                        f" {row['first_call_seconds']:>10.1f}  ls {cap}"
-                    )
+    for name, cap, image_size in itertools.product(args.envs.split(","), caps, image_sizes):
+        for num_envs in sizes:
+            try:
+                row = measure(name, num_envs, image_size, steps, cap)
+            except Exception as err:  # noqa: BLE001 - stop the sweep at the first OOM
+                if not _is_oom(err):
+                    raise
+                print(f"{name:<14} {image_size:>6} {num_envs:>6}  out of memory, stopping")
+                break
+            results.append(row)
+            _save(out, device, args, results)  # after every row: a cut-off sweep keeps its rows
+            print(
+                f"{name:<14} {image_size:>6} {num_envs:>6} {row['env_steps_per_s']:>12.0f}"
+                f" {row['ratio_vs_original_vision']:>11.1f} {row['first_call_seconds']:>10.1f}"
+                f"  ls {cap}"
+            )
     _save(out, device, args, results)
     print(f"saved {out}")
 

@@ -31,8 +31,8 @@ from nightmare_jax import PolicyCarry
 
 MODES = ("control", "safe", "shield")
 KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/safe_frac")
-# Shield rows also: the episode cost split by which actor chose the action before it, and the
-# number of hand-overs to the safe actor per episode.
+# Shield rows also (only their evals have them): the episode cost split by which actor chose the
+# action before it, and the number of hand-overs to the safe actor per episode.
 KEEP_SHIELD = ("eval/cost_safe_acting", "eval/cost_control_acting", "eval/handovers")
 
 
@@ -90,9 +90,7 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=()) -> d
         rows[mode] = {
             k: float(v)
             for k, v in metrics.items()
-            if k in KEEP
-            or (mode.startswith("shield") and k in KEEP_SHIELD)
-            or k.startswith("eval/shield/")
+            if k in KEEP or k in KEEP_SHIELD or k.startswith("eval/shield/")
         }
         print(mode, {k: round(v, 3) for k, v in rows[mode].items()}, flush=True)
     return dict(run_dir=run_dir, env_step=int(step), episodes=episodes, modes=rows)

@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nightmare_jax.config import DECODER_UPSAMPLE_CHOICES
+
 
 class Encoder(nn.Module):
     """uint8[..., S, S, 3] image → f32 embedding[..., F] through `num_layers` stride-2 convs."""
@@ -35,7 +37,10 @@ class Encoder(nn.Module):
 # side): output row 2p + a (parity a) reads input row p + d, d ∈ {-1, 0, 1}, through kernel row
 # k = 2d + 2 - a where 0 <= k < 4 (else that offset has no tap). Columns alike.
 _TAPS = np.array([[2 * d + 2 - a for a in (0, 1)] for d in (-1, 0, 1)])  # [3 offsets, 2 parities]
+_TAP_INDEX = np.clip(_TAPS, 0, 3)
 _TAP_OK = (_TAPS >= 0) & (_TAPS < 4)
+# [dy, ay, dx, ax]: both the row and the column offset have a tap.
+_TAP_OK_2D = _TAP_OK[:, :, None, None] & _TAP_OK[None, None, :, :]
 
 
 class SubpixelConvTranspose(nn.Module):
@@ -56,11 +61,9 @@ class SubpixelConvTranspose(nn.Module):
         n, h, w, c = x.shape
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (4, 4, c, self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        taps = jnp.clip(_TAPS, 0, 3)
         # m[dy, ay, dx, ax, c, o] = kernel[2dy + 2 - ay, 2dx + 2 - ax, c, o], zero where no tap.
-        m = kernel[taps][:, :, taps]
-        ok = _TAP_OK[:, :, None, None] & _TAP_OK[None, None, :, :]
-        m = jnp.where(ok[..., None, None], m, 0.0)
+        m = kernel[_TAP_INDEX][:, :, _TAP_INDEX]
+        m = jnp.where(_TAP_OK_2D[..., None, None], m, 0.0)
         # → [(dy, dx, c), (ay, ax, o)]
         m = m.transpose(0, 2, 4, 1, 3, 5).reshape(9 * c, 4 * self.features)
         x = x.astype(self.dtype)
@@ -97,7 +100,9 @@ class Decoder(nn.Module):
         elif self.upsample == "conv":
             x = nn.ConvTranspose(3, (4, 4), strides=(2, 2), dtype=self.dtype, name=last)(x)
         else:
-            raise ValueError(f"Decoder.upsample must be 'conv' or 'matmul', got {self.upsample!r}")
+            raise ValueError(
+                f"Decoder.upsample must be one of {DECODER_UPSAMPLE_CHOICES}, got {self.upsample!r}"
+            )
         return x.reshape(lead + x.shape[1:]).astype(jnp.float32)
 
 
