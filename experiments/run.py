@@ -66,7 +66,8 @@ def main(node: DictConfig) -> None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     print(
-        f"done: {summary.get('env_steps')} env steps in {summary.get('wall_seconds', 0):.0f} s; "
+        f"done: {summary.get('env_steps')} env steps in {summary.get('elapsed_seconds', 0):.0f} s "
+        f"({summary.get('wall_seconds', 0):.0f} s of epochs); "
         f"eval return {summary.get('eval_return_last10')}, cost {summary.get('eval_cost_last10')}; "
         f"run directory {cfg.logdir}"
     )

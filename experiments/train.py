@@ -215,7 +215,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
         os.path.join(cfg.logdir, "checkpoints"), cfg.keep_checkpoints
     )
     state = run.init_state(cfg.seed)
-    meta = {"step": 0, "wall_seconds": 0.0}
+    meta = {"step": 0, "wall_seconds": 0.0, "elapsed_seconds": 0.0}
     if resuming and checkpointer.latest_step() is not None:
         state, meta = checkpointer.restore(checkpointer.latest_step(), state)
     step = int(meta["step"])
@@ -228,6 +228,9 @@ def train(cfg: config_lib.RunConfig) -> dict:
         f"{spec.describe()}"
     )
     wall = float(meta["wall_seconds"])
+    # Wall clock of the training loop, evals and checkpoints included (`wall` counts epochs
+    # only); over all invocations of a resumed run (checkpoints saved before it: epochs only).
+    elapsed_before = float(meta.get("elapsed_seconds", wall))
     last_eval = recording = None
     started = time.perf_counter()
     try:
@@ -259,10 +262,14 @@ def train(cfg: config_lib.RunConfig) -> dict:
             timed_out = bool(cfg.time_limit) and time.perf_counter() - started >= cfg.time_limit
             last = step >= cfg.steps or timed_out
             if _crossed(before, step, cfg.eval_every) or last:
+                eval_start = time.perf_counter()
                 last_eval, recording = run.evaluate(cfg, state, step)
+                last_eval["perf/eval_seconds"] = time.perf_counter() - eval_start
                 logger.write({"step": step, **last_eval})
             if _crossed(before, step, cfg.checkpoint_every) or last:
-                checkpointer.save(step, state, {"step": step, "wall_seconds": wall})
+                elapsed = elapsed_before + time.perf_counter() - started
+                meta = {"step": step, "wall_seconds": wall, "elapsed_seconds": elapsed}
+                checkpointer.save(step, state, meta)
             logger.progress(step)
             if timed_out and step < cfg.steps:
                 logger.message(
@@ -273,14 +280,21 @@ def train(cfg: config_lib.RunConfig) -> dict:
     finally:
         logger.close()
         checkpointer.close()
-    summary = summarise_run(cfg, wall, last_eval) if chief else {}
+    elapsed = elapsed_before + time.perf_counter() - started
+    summary = summarise_run(cfg, wall, last_eval, elapsed) if chief else {}
     if chief:
         write_artifacts(cfg, run, state, recording)
     return summary
 
 
-def summarise_run(cfg: config_lib.RunConfig, wall: float, last_eval: dict | None) -> dict:
-    """summary.json: env steps, time, device, and eval return/cost over the last 10 % of steps."""
+def summarise_run(
+    cfg: config_lib.RunConfig, wall: float, last_eval: dict | None, elapsed: float | None = None
+) -> dict:
+    """summary.json: env steps, time, device, and eval return/cost over the last 10 % of steps.
+
+    `wall_seconds` sums the training epochs (collection and updates, compilation in the first);
+    `elapsed_seconds` is the loop's wall clock with evals and checkpoints (default: `wall`).
+    """
     records = read_metrics(cfg.logdir)
     evals = [r for r in records if r.get("eval/return") is not None]
     train_lines = [r for r in records if "train/cost_rate" in r]
@@ -292,6 +306,7 @@ def summarise_run(cfg: config_lib.RunConfig, wall: float, last_eval: dict | None
         "seed": cfg.seed,
         "env_steps": final_step,
         "wall_seconds": wall,
+        "elapsed_seconds": wall if elapsed is None else elapsed,
         "device": f"{jax.device_count()}x {jax.devices()[0].device_kind}",
         "eval_return_last10": float(np.mean([r["eval/return"] for r in tail])) if tail else None,
         "eval_cost_last10": float(np.mean([r["eval/cost"] for r in tail])) if tail else None,

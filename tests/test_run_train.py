@@ -58,6 +58,9 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     assert any(f.startswith("events.out") for f in os.listdir(os.path.join(run_dir, "tensorboard")))
     summary = json.load(open(os.path.join(run_dir, "summary.json")))
     assert summary["env_steps"] == 2048 and summary["eval_return_last10"] is not None
+    # The loop's wall clock includes the evals (timed in their own lines) that epochs leave out.
+    assert all(r["perf/eval_seconds"] > 0 for r in evals)
+    assert summary["elapsed_seconds"] > summary["wall_seconds"] > 0
 
 
 def test_resume_false_refuses_existing_run(cli_run):
@@ -187,8 +190,12 @@ def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
     # epoch already crosses: it stops there with everything a finished run writes.
     logdir = str(tmp_path / "timed")
     shutil.copytree(resume_runs[0], logdir)
+    before = json.load(open(os.path.join(logdir, "summary.json")))
     args = [*DEBUG, f"logdir={logdir}", "video=false"]
     summary = train.train(config.compose([*args, "steps=6144", "time_limit=1e-6"]))
+    # Both clocks carry over from the checkpoint the resume started at.
+    assert summary["elapsed_seconds"] > before["elapsed_seconds"]
+    assert summary["wall_seconds"] > before["wall_seconds"]
     records = _records(logdir)
     stopped = max(r["step"] for r in records)
     assert 2048 < stopped < 6144 and summary["env_steps"] == stopped
