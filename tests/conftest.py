@@ -34,7 +34,9 @@ def run_on_two_devices():
     before JAX starts, hence a subprocess); returns the CompletedProcess."""
 
     def run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
-        env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+        # The suite's XLA_FLAGS (backend optimisation off) plus the device count.
+        flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+        env = {**os.environ, "XLA_FLAGS": flags}
         return subprocess.run(
             [sys.executable, *args],
             cwd=ROOT,

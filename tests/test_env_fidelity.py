@@ -162,9 +162,12 @@ def test_open_loop_from_step_one(setup):
     assert np.median(final) < tol["median"]
 
 
+@pytest.mark.parametrize("setup", ["car"], indirect=True)
 def test_line_search_cap_changes_nothing(setup):
     """envs.circle.LS_ITERATIONS against MuJoCo's 50, one step from recorded states: the capped
-    line search has converged wherever the original's did (the difference is float rounding)."""
+    line search has converged wherever the original's did (the difference is float rounding).
+    The Car only: its wheels and caster make the contact solves the cap could cut short (the
+    Point's were bit-identical too, 2026-12-16; compiling its step at 50 cost the suite ≈ 15 s)."""
     agent, recs, env = setup
     assert env.mjx_model.opt.ls_iterations == circle.LS_ITERATIONS < 50
     assert env.mj_model.opt.ls_iterations == 50  # the C model keeps the original's option

@@ -20,8 +20,24 @@
 #   f: the line-search cap on the GPU: bench_env for car_circle1 and point_circle1 at N = 32 (the
 #      preset's training envs) and 1,024, 64×64 pixels, env.ls_iterations 50 (MuJoCo's, what every
 #      GPU row before 2026-12-16 ran) against 8 (the default since), JSON env_ls_cap.json.
+#   g: bench_train (the whole loop and its split) with joint imagination and scan_unroll=2 at the
+#      preset's batch 64 and 32 envs, then at batch 128 and 64 envs (half the updates per env step
+#      at the same train ratio: the candidate for 1e6 env steps in <= 20 min), JSON
+#      train_point_b{64,128}_n{32,64}_bf16.json; then f's Car rows with the call's time left.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
+if [ "$1" = g ]; then
+  FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"
+  for shape in "32 64 ${G_BASE:-240}" "64 128 420"; do
+    read -r envs batch limit <<< "$shape"
+    timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=$envs \
+      agent.batch_size=$batch $FAST out=$OUT/train_point_b${batch}_n${envs}_bf16.json 2>&1 \
+      | grep -v warp | tail -9
+  done
+  # The Car's line-search cap with the time left (bench_env saves after every row).
+  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 32,1024 \
+    --image-sizes 64 --ls-iterations 8,50 --out $OUT/env_ls_cap.json 2>&1 | grep -v warp | tail -8
+fi
 if [ "$1" = a ]; then
   export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
   timeout 320 python -m experiments.bench_train epochs=1 agent.batch_size=64 \
