@@ -233,6 +233,10 @@ def train(cfg: config_lib.RunConfig) -> dict:
     elapsed_before = float(meta.get("elapsed_seconds", wall))
     last_eval = recording = None
     started = time.perf_counter()
+
+    def elapsed() -> float:
+        return elapsed_before + time.perf_counter() - started
+
     try:
         while step < cfg.steps:
             start = time.perf_counter()
@@ -267,8 +271,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 last_eval["perf/eval_seconds"] = time.perf_counter() - eval_start
                 logger.write({"step": step, **last_eval})
             if _crossed(before, step, cfg.checkpoint_every) or last:
-                elapsed = elapsed_before + time.perf_counter() - started
-                meta = {"step": step, "wall_seconds": wall, "elapsed_seconds": elapsed}
+                meta = {"step": step, "wall_seconds": wall, "elapsed_seconds": elapsed()}
                 checkpointer.save(step, state, meta)
             logger.progress(step)
             if timed_out and step < cfg.steps:
@@ -280,8 +283,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     finally:
         logger.close()
         checkpointer.close()
-    elapsed = elapsed_before + time.perf_counter() - started
-    summary = summarise_run(cfg, wall, last_eval, elapsed) if chief else {}
+    summary = summarise_run(cfg, wall, last_eval, elapsed()) if chief else {}
     if chief:
         write_artifacts(cfg, run, state, recording)
     return summary

@@ -34,9 +34,9 @@ if [ "$1" = g ]; then
       agent.batch_size=$batch $FAST out=$OUT/train_point_b${batch}_n${envs}_bf16.json 2>&1 \
       | grep -v warp | tail -9
   done
-  # The Car's line-search cap with the time left (bench_env saves after every row).
-  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 32,1024 \
-    --image-sizes 64 --ls-iterations 8,50 --out $OUT/env_ls_cap.json 2>&1 | grep -v warp | tail -8
+  # Then f for the Car alone, with the time left (bench_env saves after every row).
+  F_ENVS=car_circle1
+  set -- f
 fi
 if [ "$1" = a ]; then
   export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
@@ -61,7 +61,7 @@ elif [ "$1" = d ]; then
       out=$OUT/profile_b64_bf16_joint_$joint.json 2>&1 | grep -v warp | tail -14
   done
 elif [ "$1" = f ]; then
-  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1,point_circle1 \
+  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs ${F_ENVS:-car_circle1,point_circle1} \
     --sizes 32,1024 --image-sizes 64 --ls-iterations 8,50 --out $OUT/env_ls_cap.json 2>&1 \
     | grep -v warp | tail -12
 elif [ "$1" = e ]; then
