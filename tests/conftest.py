@@ -28,7 +28,7 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def run_on_two_devices():
     """Run `python ARGS...` in the repo root with two fake CPU devices (XLA_FLAGS must be set
     before JAX starts, hence a subprocess); returns the CompletedProcess."""

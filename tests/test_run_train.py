@@ -1,7 +1,8 @@
 """End-to-end training on the real env and agent: the CLI run, exact resume, and the NaN stop.
 
-The CLI run is a subprocess of `python -m experiments.run`; the resume runs share one process
-(and so one traced Run) to keep the suite short. All use `preset=debug` on point_circle1.
+The CLI run is a subprocess of `python -m experiments.run` on two fake CPU devices (XLA_FLAGS
+must be set before JAX starts); the resume runs share one process (and so one traced Run, on
+one device) to keep the suite short. All use `preset=debug` on point_circle1.
 """
 
 import json
@@ -34,9 +35,13 @@ def _records(run_dir):
 
 
 @pytest.fixture(scope="module")
-def cli_run(tmp_path_factory):
+def cli_run(tmp_path_factory, run_on_two_devices):
+    """The CLI run, pmapped over two fake CPU devices: one compiled run for both the CLI's
+    artefacts and the multi-device path (the single-device loop is the resume runs' below)."""
     run_dir = str(tmp_path_factory.mktemp("runs") / "cli")
-    result = _cli([*DEBUG, "steps=2048", f"logdir={run_dir}"])
+    result = run_on_two_devices(
+        ["-m", "experiments.run", *DEBUG, "steps=2048", f"logdir={run_dir}"], timeout=900
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir, result
 
@@ -44,11 +49,14 @@ def cli_run(tmp_path_factory):
 def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     run_dir, result = cli_run
     assert "done: 2048 env steps" in result.stdout
+    assert "on 2 device(s)" in result.stderr
     records = _records(run_dir)
     train = [r for r in records if "train/updates" in r]
     assert [r["step"] for r in train] == [512, 1024, 1536, 2048]
     for key in ("shield/safe_frac", "lagrange/lambda", "perf/env_steps_per_s", "wm/loss"):
         assert all(key in r for r in train), key
+    trained = [r for r in train if r.get("train/updated")]
+    assert trained and all(np.isfinite(r["wm/loss"]) for r in trained)
     assert any("episode/return" in r and "episode/cost" in r for r in train)
     evals = [r for r in records if "eval/return" in r]
     assert [r["step"] for r in evals] == [1024, 2048]

@@ -26,7 +26,8 @@
 # (The session that made results/<env>/ also passed κ = 10, since then the preset's.) If a
 # batch-64 run dies before its first metrics line (the XLA compile error of README's Known
 # problems, in every loan before nightmare_jax.optim replaced optax's gradient clip), it is
-# relaunched once with batch 16; BATCH=16 starts there.
+# relaunched once with batch 16 (a run at a batch above 64: with 64; FALLBACK=B sets it); BATCH=16
+# starts there.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
@@ -64,14 +65,17 @@ copy() {  # the metrics of every run so far, and the end of its log
   done
 }
 
-watch() {  # relaunch a batch-64 run once with batch 16 if it died before its first metrics line
+watch() {  # relaunch a run once at batch FALLBACK if it died before its first metrics line
+  # (FALLBACK: 16 after batch 64, as before; 64 after any other batch above 64)
+  local first=${BATCH:-64} fallback
+  fallback=${FALLBACK:-$([ "$first" -gt 64 ] && echo 64 || echo 16)}
   for spec in $RUNS; do
     name=$(name_of "$spec")
     run=$(cat $ROOT/$name.current)
-    if [ "$run" = "${name}_b64" ] && ! pgrep -f "logdir=$ROOT/$run" > /dev/null \
-      && [ ! -s $ROOT/$run/metrics.jsonl ]; then
+    if [ "$first" != "$fallback" ] && [ "$run" = "${name}_b$first" ] \
+      && ! pgrep -f "logdir=$ROOT/$run" > /dev/null && [ ! -s $ROOT/$run/metrics.jsonl ]; then
       echo "!! $run died early:"; grep -m3 -i "error" $ROOT/$run.log
-      launch $spec 16
+      launch $spec $fallback
     fi
   done
 }
