@@ -24,11 +24,14 @@
 #      preset's batch 64 and 32 envs, then at batch 128 and 64 envs (half the updates per env step
 #      at the same train ratio: the candidate for 1e6 env steps in <= 20 min), JSON
 #      train_point_b{64,128}_n{32,64}_bf16.json; then f's Car rows with the call's time left.
+#      G_SHAPES="64 128 370" runs the batch-128 shape alone (cut off at the call's second 370).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = g ]; then
   FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"
-  for shape in "32 64 ${G_BASE:-240}" "64 128 420"; do
+  # G_SHAPES="envs batch until|...": the shapes and the call's second at which each is cut off
+  IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 ${G_BASE:-240}|64 128 420}"
+  for shape in "${shapes[@]}"; do
     read -r envs batch limit <<< "$shape"
     timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=$envs \
       agent.batch_size=$batch $FAST out=$OUT/train_point_b${batch}_n${envs}_bf16.json 2>&1 \
