@@ -30,7 +30,7 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = g ]; then
   FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"
   # G_SHAPES="envs batch until|...": the shapes and the call's second at which each is cut off
-  IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 ${G_BASE:-240}|64 128 420}"
+  IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 240|64 128 420}"
   for shape in "${shapes[@]}"; do
     read -r envs batch limit <<< "$shape"
     timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=$envs \
