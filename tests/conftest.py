@@ -28,22 +28,27 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-@pytest.fixture(scope="session")
-def run_on_two_devices():
-    """Run `python ARGS...` in the repo root with two fake CPU devices (XLA_FLAGS must be set
-    before JAX starts, hence a subprocess); returns the CompletedProcess."""
-
-    def run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
+def _run_python(
+    args: list[str], timeout: float, devices: int = 1, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    """`python ARGS...` in the repo root, its output captured; `devices` > 1 fakes that many CPU
+    devices (XLA_FLAGS must be set before JAX starts, hence a subprocess); `env` adds variables."""
+    extra = dict(env or {})
+    if devices > 1:
         # The suite's XLA_FLAGS (backend optimisation off) plus the device count.
-        flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
-        env = {**os.environ, "XLA_FLAGS": flags}
-        return subprocess.run(
-            [sys.executable, *args],
-            cwd=ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-        )
+        flags = os.environ.get("XLA_FLAGS", "")
+        extra["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}"
+    return subprocess.run(
+        [sys.executable, *args],
+        cwd=ROOT,
+        env={**os.environ, **extra},
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
-    return run
+
+@pytest.fixture(scope="session")
+def run_python():
+    """The tests' one way to run a subprocess: `run_python(args, timeout, devices=1, env=None)`."""
+    return _run_python

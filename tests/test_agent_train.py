@@ -4,8 +4,6 @@ One jitted train_step (tiny config) is compiled once per module and shared by ev
 """
 
 import os
-import subprocess
-import sys
 import textwrap
 
 import chex
@@ -166,19 +164,13 @@ PMAP_SCRIPT = textwrap.dedent(
 )
 
 
-def test_pmap_matches_single_device(step, state, batch, tmp_path):
+def test_pmap_matches_single_device(step, state, batch, tmp_path, run_python):
     out = tmp_path / "pmap.npz"
-    env = dict(os.environ)
-    # Two fake CPU devices; LLVM optimisation off halves the compile and stays within tolerance.
-    flags = " --xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"
-    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + flags
-    env["JAX_PLATFORMS"] = "cpu"
-    env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
     cache = os.path.join(REPO, ".jax_cache")
-    proc = subprocess.run(
-        [sys.executable, "-c", PMAP_SCRIPT, str(out), cache],
-        env=env, cwd=REPO, capture_output=True, text=True, timeout=500,
-    )  # fmt: skip
+    # Two fake CPU devices, with the suite's XLA_FLAGS (LLVM optimisation off halves the compile).
+    proc = run_python(
+        ["-c", PMAP_SCRIPT, str(out), cache], 500, devices=2, env={"JAX_PLATFORMS": "cpu"}
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     result = np.load(out)
 

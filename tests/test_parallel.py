@@ -21,8 +21,8 @@ print("ok", jax.device_count())
 """
 
 
-def test_pmap_with_zero_size_leaves_on_two_devices(run_on_two_devices):
-    result = run_on_two_devices(["-c", SCRIPT], timeout=300)
+def test_pmap_with_zero_size_leaves_on_two_devices(run_python):
+    result = run_python(["-c", SCRIPT], 300, devices=2)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "ok 2" in result.stdout
 

@@ -6,21 +6,15 @@ so it checks the stop, the message and the checkpoints without compiling an agen
 """
 
 import os
-import subprocess
-import sys
 import time
 
 import jax.numpy as jnp
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-
-def _cli(module, args):
+def _cli(run_python, module, args):
     start = time.perf_counter()
-    result = subprocess.run(
-        [sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
+    result = run_python(["-m", module, *args], 120)
     return result, time.perf_counter() - start
 
 
@@ -41,17 +35,17 @@ def _cli(module, args):
         (["env=point_circle1"], "preset=debug"),  # paper scale on a CPU: a note, not days of work
     ],
 )
-def test_bad_cli_input_fails_fast(tmp_path, args, message):
+def test_bad_cli_input_fails_fast(tmp_path, run_python, args, message):
     logdir = tmp_path / "run"
-    result, seconds = _cli("experiments.run", [*args, f"logdir={logdir}"])
+    result, seconds = _cli(run_python, "experiments.run", [*args, f"logdir={logdir}"])
     assert result.returncode != 0
     assert message in result.stderr, result.stderr[-2000:]
     assert seconds < 60
     assert not (logdir / "config.yaml").exists()
 
 
-def test_plot_missing_run_dir(tmp_path):
-    result, _ = _cli("experiments.plot", [str(tmp_path / "nope")])
+def test_plot_missing_run_dir(tmp_path, run_python):
+    result, _ = _cli(run_python, "experiments.plot", [str(tmp_path / "nope")])
     assert result.returncode == 2
     assert "not a run directory" in result.stderr and "nope" in result.stderr
 

@@ -7,26 +7,12 @@ one device) to keep the suite short. All use `preset=debug` on point_circle1.
 
 import json
 import os
-import subprocess
-import sys
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEBUG = ["env=point_circle1", "preset=debug", "eval_every=1024", "checkpoint_every=1024"]
-
-
-def _cli(args, timeout=600, env=None):
-    return subprocess.run(
-        [sys.executable, "-m", "experiments.run", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, **(env or {})},
-    )
 
 
 def _records(run_dir):
@@ -35,12 +21,12 @@ def _records(run_dir):
 
 
 @pytest.fixture(scope="module")
-def cli_run(tmp_path_factory, run_on_two_devices):
+def cli_run(tmp_path_factory, run_python):
     """The CLI run, pmapped over two fake CPU devices: one compiled run for both the CLI's
     artefacts and the multi-device path (the single-device loop is the resume runs' below)."""
     run_dir = str(tmp_path_factory.mktemp("runs") / "cli")
-    result = run_on_two_devices(
-        ["-m", "experiments.run", *DEBUG, "steps=2048", f"logdir={run_dir}"], timeout=900
+    result = run_python(
+        ["-m", "experiments.run", *DEBUG, "steps=2048", f"logdir={run_dir}"], 900, devices=2
     )
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir, result
@@ -71,10 +57,11 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     assert summary["elapsed_seconds"] > summary["wall_seconds"] > 0
 
 
-def test_resume_false_refuses_existing_run(cli_run):
+def test_resume_false_refuses_existing_run(cli_run, run_python):
     run_dir, _ = cli_run
     before = _records(run_dir)
-    result = _cli([*DEBUG, "steps=4096", f"logdir={run_dir}", "resume=false"], timeout=120)
+    args = [*DEBUG, "steps=4096", f"logdir={run_dir}", "resume=false"]
+    result = run_python(["-m", "experiments.run", *args], 120)
     assert result.returncode != 0
     assert "already holds a run" in result.stderr and "resume=true" in result.stderr
     assert _records(run_dir) == before
@@ -142,14 +129,8 @@ def test_diagnose_reports_heads_and_actor(resume_runs):
     assert 0.0 <= report["actor_at_bound"] <= 1.0 and report["actor_std"] > 0
 
 
-def test_diagnose_names_a_missing_run_dir(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "experiments.diagnose", str(tmp_path / "nope")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+def test_diagnose_names_a_missing_run_dir(tmp_path, run_python):
+    result = run_python(["-m", "experiments.diagnose", str(tmp_path / "nope")], 120)
     assert result.returncode != 0 and "not a run directory" in result.stderr
 
 
