@@ -160,9 +160,14 @@ UNPAIRED_KEYS = ("policy", "logdir")  # what a full agent and its shield-off run
 
 
 def _config_distance(a: dict, b: dict) -> int:
-    """How many config keys (flattened, but for policy and logdir) two runs disagree on."""
+    """How many config keys (flattened, but for policy and logdir) two runs disagree on.
+
+    Only keys both configs record count: each config.yaml is a complete dump of its code's
+    options, so a key only one has is an option added (or removed) between the two runs' code
+    versions, not a setting that tells the runs apart.
+    """
     fa, fb = _flat(a), _flat(b)
-    keys = (set(fa) | set(fb)) - set(UNPAIRED_KEYS)
+    keys = (set(fa) & set(fb)) - set(UNPAIRED_KEYS)
     return sum(fa.get(k) != fb.get(k) for k in keys)
 
 
