@@ -162,13 +162,19 @@ UNPAIRED_KEYS = ("policy", "logdir")  # what a full agent and its shield-off run
 def _config_distance(a: dict, b: dict) -> int:
     """How many config keys (flattened, but for policy and logdir) two runs disagree on.
 
-    Only keys both configs record count: each config.yaml is a complete dump of its code's
-    options, so a key only one has is an option added (or removed) between the two runs' code
-    versions, not a setting that tells the runs apart.
+    Each config.yaml is a complete dump of its code's options, so a key only one of them has is
+    an option added (or removed) between the two runs' code versions: the other run had today's
+    default there (an option is added with the old behaviour as its default), and a key today's
+    code does not know (a removed option) says nothing and is skipped.
     """
     fa, fb = _flat(a), _flat(b)
-    keys = (set(fa) & set(fb)) - set(UNPAIRED_KEYS)
-    return sum(fa.get(k) != fb.get(k) for k in keys)
+    defaults = _flat(config_lib.to_dict(config_lib.RunConfig()))
+    missing = object()
+    distance = 0
+    for key in (set(fa) | set(fb)) - set(UNPAIRED_KEYS):
+        va, vb = fa.get(key, defaults.get(key, missing)), fb.get(key, defaults.get(key, missing))
+        distance += missing not in (va, vb) and va != vb
+    return distance
 
 
 def _partner(name: str, candidates: list[str], configs: dict[str, dict] | None) -> str | None:

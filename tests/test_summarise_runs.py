@@ -126,27 +126,33 @@ def test_each_variant_pairs_with_its_own_shield_off_run(tmp_path):
     assert per_run["shield"]["shield_minus_control_last10_eval_return"] == pytest.approx(5.0)
 
 
-def test_pairing_ignores_options_only_one_runs_code_has(tmp_path):
-    """The discount ablation's seed-1 layout: a full agent at γ = 0.95, its shield-off run made
-    later by newer code (three more options in its config.yaml) and the preset's shield-off run
-    (γ = 0.99) made by older code (one option fewer). Options only one config records say
-    nothing about the runs; the discount does."""
+def test_pairing_reads_options_a_runs_code_lacked_as_their_defaults(tmp_path):
+    """Runs made by different code versions: a config.yaml lacks the options added after its
+    run, which ran with today's default there. (1) The discount ablation's seed-1 layout: a full
+    agent at γ = 0.95, its shield-off run made later (more options, at their defaults) and the
+    preset's shield-off run (γ = 0.99) made earlier (fewer): the discount decides. (2) The
+    replay-critic layout: an ablation of an option the reference runs' code lacked pairs with
+    its own shield-off run, not with the reference's."""
 
-    def run(name, policy, discount, options):
-        path = _run(tmp_path, name, policy, 0, [(1000, 5.0, 5.0)], 0.1)
+    def run(name, policy, seed, behaviour, discriminator=None):
+        path = _run(tmp_path, name, policy, seed, [(1000, 5.0, 5.0)], 0.1)
         config = yaml.safe_load((tmp_path / name / "config.yaml").read_text())
-        config["agent"] = {"behaviour": {"discount": discount, **options}}
+        config["agent"] = {"behaviour": behaviour, **(discriminator or {})}
         (tmp_path / name / "config.yaml").write_text(yaml.safe_dump(config))
         return path
 
-    then = {"objective": "prob"}
-    later = {**then, "joint_imagination": False, "replay_critic": 0.0, "safe_starts": 0.0}
+    objective = {"discriminator": {"objective": "prob"}}
+    later = {"joint_imagination": False, "replay_critic": 0.0, "safe_control_starts": 0.0}
     dirs = [
-        run("shield_g95", "shield", 0.95, then),
-        run("control_g95", "control", 0.95, later),
-        run("control", "control", 0.99, {}),
+        run("shield_g95", "shield", 1, {"discount": 0.95}, objective),
+        run("control_g95", "control", 1, {"discount": 0.95, **later}, objective),
+        run("control_s1", "control", 1, {"discount": 0.99}),
+        run("shield_rc", "shield", 0, {"replay_critic": 0.3}),
+        run("control_rc", "control", 0, {"replay_critic": 0.3}),
+        run("control", "control", 0, {}),
     ]
     out = tmp_path / "results"
     assert summarise_runs.main([*dirs, "--out", str(out)]) == 0
     per_run = json.loads((out / "summary.json").read_text())["comparison"]["per_run"]
     assert per_run["shield_g95"]["control_run"] == "control_g95"
+    assert per_run["shield_rc"]["control_run"] == "control_rc"
