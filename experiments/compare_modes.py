@@ -1,7 +1,7 @@
 """One checkpoint, three policies: the control actor alone, the safe actor alone, and the shield.
 
     python -m experiments.compare_modes RUN_DIR [--episodes 32] [--step N] [--hold K,...]
-                                        [--out PATH]
+                                        [--lookahead KEY=VALUE[,KEY=VALUE]] ... [--out PATH]
 
 Loads the run's latest checkpoint (or the one at env step N) and evaluates its agent
 (deterministic actions, the same eval episodes and keys for every mode, so the rows are paired)
@@ -14,6 +14,12 @@ control cost). Prints a table and writes JSON (default RUN_DIR/compare_modes.jso
 actor keeps control for at least K steps (a latch beyond the paper, evaluation only). It tells
 switching back and forth apart from the safe actor failing in the states the control actor led it
 into: if a long hold still costs far more than the safe actor alone, it is the latter.
+
+`--lookahead horizon=30,threshold=0.5` (repeatable) adds a row `shield[horizon=30,threshold=0.5]`:
+the shield with those look-ahead settings (`agent.lookahead`'s fields: horizon, threshold,
+samples, aggregate) on the same trained parameters and episodes. It asks, without retraining,
+whether looking further ahead or handing over at a lower predicted cost would reach the safe
+actor before the control actor has led it into states it cannot leave without cost.
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ import jax.numpy as jnp
 
 from experiments import evaluate as evaluate_lib
 from experiments.diagnose import load, save_report
-from nightmare_jax import PolicyCarry
+from nightmare_jax import Agent, PolicyCarry
+from nightmare_jax.config import LookaheadConfig
 
 MODES = ("control", "safe", "shield")
 KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/safe_frac")
@@ -71,14 +78,61 @@ class HoldAgent:
         return action, (PolicyCarry(policy_carry.latent, action), remaining), info
 
 
-def compare(run_dir: str, episodes: int, step: int | None = None, holds=()) -> dict:
-    """Eval metrics of a checkpoint of `run_dir` (default the latest) under each mode."""
+def parse_lookahead(text: str) -> dict:
+    """`horizon=30,threshold=0.5` -> {"horizon": 30, "threshold": 0.5}, each value of its
+    `LookaheadConfig` field's type and checked by it; a clear error names a bad key or value."""
+    # Field types by name (strings under postponed annotations, classes otherwise).
+    fields = {
+        f.name: getattr(f.type, "__name__", f.type) for f in dataclasses.fields(LookaheadConfig)
+    }
+    casts = {"int": int, "float": float, "str": str}
+    out = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(
+                f"--lookahead takes KEY=VALUE pairs with KEY one of {sorted(fields)}, got {item!r}"
+            )
+        try:
+            out[key] = casts[fields[key]](value)
+        except ValueError:
+            raise ValueError(f"--lookahead {key}={value!r}: not a valid {fields[key]}") from None
+    if not out:
+        raise ValueError(f"--lookahead: no KEY=VALUE pairs in {text!r}")
+    try:
+        LookaheadConfig(**out)  # its own checks (horizon >= 1, aggregate's choices)
+    except ValueError as error:
+        raise ValueError(f"--lookahead {text!r}: {error}") from None
+    return out
+
+
+def lookahead_row(settings: dict) -> str:
+    """The row name of a --lookahead variant: shield[horizon=30,threshold=0.5]."""
+    return (
+        "shield["
+        + ",".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in settings.items()
+        )
+        + "]"
+    )
+
+
+def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), lookaheads=()) -> dict:
+    """Eval metrics of a checkpoint of `run_dir` (default the latest) under each mode, each latch
+    length in `holds` and each look-ahead variant in `lookaheads` (dicts of LookaheadConfig
+    fields, see `parse_lookahead`)."""
     cfg, run, state, step = load(run_dir, step)
     cfg = dataclasses.replace(cfg, eval_episodes=episodes)
+    variants = {lookahead_row(settings): settings for settings in lookaheads}
     rows = {}
-    for mode in MODES + tuple(f"shield_hold{k}" for k in holds):
+    for mode in MODES + tuple(f"shield_hold{k}" for k in holds) + tuple(variants):
         if mode == cfg.policy:
             eval_fn = run.eval_fn  # the run's own, already compiled
+        elif mode in variants:
+            agent_cfg = run.eval_agent.config
+            lookahead = dataclasses.replace(agent_cfg.lookahead, **variants[mode])
+            agent = Agent(dataclasses.replace(agent_cfg, lookahead=lookahead))
+            eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "shield", cfg.episode_steps)
         elif mode.startswith("shield_hold"):
             agent = HoldAgent(run.eval_agent, int(mode.removeprefix("shield_hold")))
             eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "shield", cfg.episode_steps)
@@ -93,7 +147,10 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=()) -> d
             if k in KEEP or k in KEEP_SHIELD or k.startswith("eval/shield/")
         }
         print(mode, {k: round(v, 3) for k, v in rows[mode].items()}, flush=True)
-    return dict(run_dir=run_dir, env_step=int(step), episodes=episodes, modes=rows)
+    lookahead = dataclasses.asdict(run.eval_agent.config.lookahead)
+    return dict(
+        run_dir=run_dir, env_step=int(step), episodes=episodes, lookahead=lookahead, modes=rows
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -103,6 +160,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=32)
     parser.add_argument("--step", type=int, default=None, help="checkpoint env step")
     parser.add_argument("--hold", default="", help="comma-separated latch lengths K >= 1")
+    parser.add_argument(
+        "--lookahead",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE[,KEY=VALUE]",
+        help="a shield row with these agent.lookahead settings (repeatable)",
+    )
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     if args.episodes < 1:
@@ -113,11 +177,16 @@ def main(argv: list[str] | None = None) -> None:
         holds = [0]
     if any(k < 1 for k in holds):
         raise SystemExit(f"compare_modes: --hold takes integers >= 1, got {args.hold!r}")
-    result = compare(args.run_dir, args.episodes, args.step, holds)
+    try:
+        lookaheads = [parse_lookahead(text) for text in args.lookahead]
+    except ValueError as error:
+        raise SystemExit(f"compare_modes: {error}") from None
+    result = compare(args.run_dir, args.episodes, args.step, holds, lookaheads)
     name = "compare_modes.json" if args.step is None else f"compare_modes_{args.step}.json"
     out = save_report(result, args.out or os.path.join(args.run_dir, name))
+    width = max(14, *(len(mode) for mode in result["modes"]))
     print(
-        f"\n{'mode':14s} {'return':>8s} {'cost':>8s} {'safe frac':>10s} "
+        f"\n{'mode':{width}s} {'return':>8s} {'cost':>8s} {'safe frac':>10s} "
         f"{'cost: safe acting':>18s} {'control acting':>15s} {'hand-overs':>11s}"
     )
     for mode, row in result["modes"].items():
@@ -126,7 +195,7 @@ def main(argv: list[str] | None = None) -> None:
             for k, w in zip(KEEP_SHIELD, (18, 15, 11), strict=True)
         )
         print(
-            f"{mode:14s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "
+            f"{mode:{width}s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "
             f"{row.get('eval/safe_frac', 0.0):10.3f}{split}"
         )
     print(f"saved {out}")

@@ -151,9 +151,36 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
-    # A latch of one step is the plain shield: same episodes, same decisions, same numbers.
-    latched = compare_modes.compare(resume_runs[0], episodes=2, holds=(1,))["modes"]
+    # A latch of one step is the plain shield: same episodes, same decisions, same numbers. A
+    # look-ahead threshold no predicted cost exceeds never hands over: the control actor's row;
+    # one every prediction exceeds (C_sum >= 0 > -1) always does: the safe actor's.
+    never, always = {"threshold": 1e9}, {"threshold": -1.0}
+    report = compare_modes.compare(resume_runs[0], 2, holds=(1,), lookaheads=(never, always))
+    latched = report["modes"]
     assert latched["shield_hold1"] == latched["shield"]
+    assert report["lookahead"]["threshold"] == 1.0  # the run's own
+    for variant, mode in (("shield[threshold=1e+09]", "control"), ("shield[threshold=-1]", "safe")):
+        row, reference = latched[variant], latched[mode]
+        assert row["eval/safe_frac"] == reference["eval/safe_frac"], variant
+        for key in ("eval/return", "eval/cost"):
+            assert np.isclose(row[key], reference[key], rtol=1e-5, atol=1e-5), (variant, key)
+
+
+def test_compare_modes_lookahead_settings_are_checked():
+    from experiments.compare_modes import lookahead_row, parse_lookahead
+
+    settings = parse_lookahead("horizon=30, threshold=0.5")
+    assert settings == {"horizon": 30, "threshold": 0.5}
+    assert lookahead_row(settings) == "shield[horizon=30,threshold=0.5]"
+    for bad, message in (
+        ("depth=3", "KEY one of"),
+        ("horizon=x", "not a valid int"),
+        ("horizon=0", "horizon must be > 0"),
+        ("aggregate=median", "aggregate must be one of"),
+        ("", "no KEY=VALUE pairs"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            parse_lookahead(bad)
 
 
 def test_hold_switch_latches_and_clears_at_episode_start():
