@@ -20,6 +20,7 @@ from its config.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -159,6 +160,12 @@ def _flat(config: dict, prefix: str = "") -> dict:
 UNPAIRED_KEYS = ("policy", "logdir")  # what a full agent and its shield-off run differ in
 
 
+@functools.cache
+def _defaults() -> dict:
+    """Today's RunConfig defaults, flattened like a config.yaml (what a missing key ran with)."""
+    return _flat(config_lib.to_dict(config_lib.RunConfig()))
+
+
 def _config_distance(a: dict, b: dict) -> int:
     """How many config keys (flattened, but for policy and logdir) two runs disagree on.
 
@@ -167,8 +174,7 @@ def _config_distance(a: dict, b: dict) -> int:
     default there (an option is added with the old behaviour as its default), and a key today's
     code does not know (a removed option) says nothing and is skipped.
     """
-    fa, fb = _flat(a), _flat(b)
-    defaults = _flat(config_lib.to_dict(config_lib.RunConfig()))
+    fa, fb, defaults = _flat(a), _flat(b), _defaults()
     missing = object()
     distance = 0
     for key in (set(fa) | set(fb)) - set(UNPAIRED_KEYS):
