@@ -162,25 +162,21 @@ UNPAIRED_KEYS = ("policy", "logdir")  # what a full agent and its shield-off run
 
 @functools.cache
 def _defaults() -> dict:
-    """Today's RunConfig defaults, flattened like a config.yaml (what a missing key ran with)."""
-    return _flat(config_lib.to_dict(config_lib.RunConfig()))
+    """Today's RunConfig defaults as a nested dict, like a config.yaml."""
+    return config_lib.to_dict(config_lib.RunConfig())
 
 
 def _config_distance(a: dict, b: dict) -> int:
     """How many config keys (flattened, but for policy and logdir) two runs disagree on.
 
     Each config.yaml is a complete dump of its code's options, so a key only one of them has is
-    an option added (or removed) between the two runs' code versions: the other run had today's
-    default there (an option is added with the old behaviour as its default), and a key today's
-    code does not know (a removed option) says nothing and is skipped.
+    an option added (or removed) between the two runs' code versions. As when resuming
+    (`config.with_new_keys`), a run whose config lacks an option ran with today's default for
+    it; a key today's code does not know (a removed option) says nothing and is skipped.
     """
-    fa, fb, defaults = _flat(a), _flat(b), _defaults()
-    missing = object()
-    distance = 0
-    for key in (set(fa) | set(fb)) - set(UNPAIRED_KEYS):
-        va, vb = fa.get(key, defaults.get(key, missing)), fb.get(key, defaults.get(key, missing))
-        distance += missing not in (va, vb) and va != vb
-    return distance
+    fa, fb = (_flat(config_lib.with_new_keys(c, _defaults())) for c in (a, b))
+    keys = (set(fa) & set(fb)) - set(UNPAIRED_KEYS)
+    return sum(fa[k] != fb[k] for k in keys)
 
 
 def _partner(name: str, candidates: list[str], configs: dict[str, dict] | None) -> str | None:
