@@ -19,7 +19,9 @@ into: if a long hold still costs far more than the safe actor alone, it is the l
 the shield with those look-ahead settings (`agent.lookahead`'s fields: horizon, threshold,
 samples, aggregate) on the same trained parameters and episodes. It asks, without retraining,
 whether looking further ahead or handing over at a lower predicted cost would reach the safe
-actor before the control actor has led it into states it cannot leave without cost.
+actor before the control actor has led it into states it cannot leave without cost. The `shield`
+row is the run's eval shield (its `eval_lookahead`, if set); every shield row's `eval/shield/*`
+metrics score that row's own horizon and threshold.
 """
 
 from __future__ import annotations
@@ -126,6 +128,7 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), look
     variants = {lookahead_row(settings): settings for settings in lookaheads}
     rows = {}
     for mode in MODES + tuple(f"shield_hold{k}" for k in holds) + tuple(variants):
+        lookahead = None  # the run's eval shield
         if mode == cfg.policy:
             eval_fn = run.eval_fn  # the run's own, already compiled
         elif mode in variants:
@@ -140,7 +143,9 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), look
             eval_fn = evaluate_lib.make_eval(run.eval_env, run.eval_agent, mode, cfg.episode_steps)
         # The shield's precision/recall metrics are computed only for the shield rows.
         policy = "shield" if mode.startswith("shield") else "control"
-        metrics, _ = run.evaluate(dataclasses.replace(cfg, policy=policy), state, step, eval_fn)
+        metrics, _ = run.evaluate(
+            dataclasses.replace(cfg, policy=policy), state, step, eval_fn, lookahead
+        )
         rows[mode] = {
             k: float(v)
             for k, v in metrics.items()

@@ -19,7 +19,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from nightmare_jax.config import AgentConfig
+from nightmare_jax.config import AgentConfig, LookaheadConfig
 
 ENV_NAMES = (
     "point_circle0",
@@ -57,7 +57,9 @@ IMPLEMENTATION_KEYS = (
     "agent.world_model.decoder_upsample",
     "agent.behaviour.joint_imagination",
 )
-RESUMABLE_KEYS = HOST_KEYS + IMPLEMENTATION_KEYS
+# Keys that change only what the evaluation measures (the eval shield), not the training numbers.
+EVAL_KEYS = ("eval_lookahead.horizon", "eval_lookahead.threshold")
+RESUMABLE_KEYS = HOST_KEYS + IMPLEMENTATION_KEYS + EVAL_KEYS
 
 
 class ConfigError(ValueError):
@@ -72,6 +74,32 @@ class EnvConfig:
     # Cap on MJX's constraint line search (envs.circle.LS_ITERATIONS; 50 is MuJoCo's default and
     # gives the same physics to float rounding, several times slower: README, Benchmarks).
     ls_iterations: int = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalLookaheadConfig:
+    """The shield of the evaluation (deployment) episodes, where it differs from training's.
+
+    0 / null keep `agent.lookahead`'s value. The threshold bounds a sum over the horizon, so a
+    longer horizon at the same threshold is also a stricter shield.
+    """
+
+    horizon: int = 0  # agent steps imagined ahead at evaluation (0: agent.lookahead.horizon)
+    threshold: float | None = None  # b_s at evaluation (null: agent.lookahead.threshold)
+
+
+@dataclasses.dataclass(frozen=True)
+class LateLookaheadConfig:
+    """A second look-ahead for training from env step `start` on (a two-stage shield schedule).
+
+    The first stage runs `agent.lookahead` while the safe actor and the world model learn; from
+    the first epoch that begins at or after `start`, collection uses these settings (0 / null keep
+    `agent.lookahead`'s). `start: 0` turns the schedule off. The updates do not depend on it.
+    """
+
+    start: int = 0  # env step of the switch (0: no second stage)
+    horizon: int = 0
+    threshold: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +129,8 @@ class RunConfig:
     eval_every: int = 10_000
     eval_episodes: int = 8
     eval_envs: int = 8
+    eval_lookahead: EvalLookaheadConfig = dataclasses.field(default_factory=EvalLookaheadConfig)
+    late_lookahead: LateLookaheadConfig = dataclasses.field(default_factory=LateLookaheadConfig)
     checkpoint_every: int = 50_000
     keep_checkpoints: int = 3
     # Wall-clock seconds of this invocation's training loop, counted from its first epoch
@@ -116,6 +146,26 @@ class RunConfig:
     def episode_steps(self) -> int:
         """Agent steps per 500-env-step episode."""
         return 500 // self.action_repeat
+
+    def eval_lookahead_config(self) -> LookaheadConfig:
+        """The evaluation shield's look-ahead: `agent.lookahead` with `eval_lookahead` applied."""
+        return _override(self.agent.lookahead, self.eval_lookahead)
+
+    def late_lookahead_config(self) -> LookaheadConfig | None:
+        """The training look-ahead from `late_lookahead.start` on, or None without a schedule."""
+        if not self.late_lookahead.start:
+            return None
+        return _override(self.agent.lookahead, self.late_lookahead)
+
+
+def _override(base: LookaheadConfig, change) -> LookaheadConfig:
+    """`base` with `change`'s horizon (unless 0) and threshold (unless None)."""
+    values = {}
+    if change.horizon:
+        values["horizon"] = change.horizon
+    if change.threshold is not None:
+        values["threshold"] = float(change.threshold)
+    return dataclasses.replace(base, **values)
 
 
 def _mirror(cls: type, exclude: tuple[str, ...] = ()) -> type:
@@ -198,6 +248,31 @@ def _check_run(cfg: RunConfig) -> None:
         raise ConfigError("early_train_ratio: needs train_ratio > 0 after early_steps")
     if not cfg.time_limit >= 0:
         raise ConfigError(f"time_limit: must be >= 0 seconds (0: none), got {cfg.time_limit!r}")
+    for name in ("eval_lookahead", "late_lookahead"):
+        sub = getattr(cfg, name)
+        if not (isinstance(sub.horizon, int) and sub.horizon >= 0):
+            raise ConfigError(
+                f"{name}.horizon: must be an integer >= 0 (0: agent.lookahead.horizon), "
+                f"got {sub.horizon!r}"
+            )
+        if sub.threshold is not None and not isinstance(sub.threshold, (int, float)):
+            raise ConfigError(
+                f"{name}.threshold: must be a number or null (null: agent.lookahead.threshold), "
+                f"got {sub.threshold!r}"
+            )
+    late = cfg.late_lookahead
+    if not (isinstance(late.start, int) and late.start >= 0):
+        raise ConfigError(f"late_lookahead.start: must be an env step >= 0, got {late.start!r}")
+    if late.start and not late.horizon and late.threshold is None:
+        raise ConfigError(
+            "late_lookahead.start is set but neither late_lookahead.horizon nor "
+            "late_lookahead.threshold: the second stage would equal the first"
+        )
+    if (late.horizon or late.threshold is not None) and not late.start:
+        raise ConfigError(
+            "late_lookahead.horizon/threshold are set but late_lookahead.start is 0: "
+            "say from which env step they apply"
+        )
     if cfg.prefill < 0:
         raise ConfigError(f"prefill: must be >= 0, got {cfg.prefill!r}")
     if 500 % cfg.action_repeat:

@@ -116,17 +116,36 @@ class Run:
         )
         agent_cfg = dataclasses.replace(cfg.agent, action_size=self.env.action_size)
         self.agent = Agent(agent_cfg, axis_name=loop_lib.AXIS)
-        self.eval_agent = Agent(agent_cfg)  # single device: no collectives
+        # The eval (deployment) shield may look further ahead than training's: eval_lookahead.
+        eval_cfg = dataclasses.replace(agent_cfg, lookahead=cfg.eval_lookahead_config())
+        self.eval_agent = Agent(eval_cfg)  # single device: no collectives
         self.capacity_per_env = cfg.replay_capacity // cfg.num_envs
-        self.epoch = parallel.pmap(
-            loop_lib.make_epoch(self.env, self.agent, self.spec),
-            axis_name=loop_lib.AXIS,
-            donate_argnums=0,
-        )
+        self.epoch = self._make_epoch(self.agent)
+        # The second stage of a look-ahead schedule (late_lookahead): the same updates, another
+        # shield in collection; compiled when first called.
+        late = cfg.late_lookahead_config()
+        self.late_epoch = None
+        if late is not None:
+            late_cfg = dataclasses.replace(agent_cfg, lookahead=late)
+            self.late_epoch = self._make_epoch(Agent(late_cfg, axis_name=loop_lib.AXIS))
         eval_mode = "random" if cfg.policy == "random" else cfg.policy
         self.eval_fn = evaluate_lib.make_eval(
             self.eval_env, self.eval_agent, eval_mode, cfg.episode_steps
         )
+
+    def _make_epoch(self, agent: Agent):
+        return parallel.pmap(
+            loop_lib.make_epoch(self.env, agent, self.spec),
+            axis_name=loop_lib.AXIS,
+            donate_argnums=0,
+        )
+
+    def epoch_at(self, step: int):
+        """(epoch function, its look-ahead config) for an epoch that begins at env step `step`."""
+        late = self.cfg.late_lookahead
+        if self.late_epoch is not None and step >= late.start:
+            return self.late_epoch, self.cfg.late_lookahead_config()
+        return self.epoch, self.cfg.agent.lookahead
 
     def init_state(self, seed: int) -> loop_lib.LoopState:
         """The initial LoopState with a leading axis over this process's devices."""
@@ -155,12 +174,18 @@ class Run:
         return parallel.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
 
     def evaluate(
-        self, cfg: config_lib.RunConfig, state: loop_lib.LoopState, step: int, eval_fn=None
+        self,
+        cfg: config_lib.RunConfig,
+        state: loop_lib.LoopState,
+        step: int,
+        eval_fn=None,
+        lookahead=None,
     ):
         """(eval metrics, first round's EvalStep on host) at env step `step`, device 0's agent.
 
         The keys depend only on the seed and the step, so evaluating never changes training.
-        `eval_fn` (default: the run's own) lets a diagnostic evaluate in another mode.
+        `eval_fn` (default: the run's own) lets a diagnostic evaluate in another mode, and
+        `lookahead` (default: the eval shield's) is the look-ahead its shield metrics score.
         """
         eval_fn = eval_fn or self.eval_fn
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
@@ -168,10 +193,11 @@ class Run:
         outputs = [
             jax.device_get(eval_fn(agent_state, eval_key(cfg.seed, step, i))) for i in range(rounds)
         ]
+        look = lookahead or self.eval_agent.config.lookahead
         metrics = evaluate_lib.summarise(
             outputs,
-            horizon=cfg.agent.lookahead.horizon,
-            threshold=cfg.agent.lookahead.threshold,
+            horizon=look.horizon,
+            threshold=look.threshold,
             shield=cfg.policy == "shield",
         )
         return metrics, outputs[0][0]
@@ -231,7 +257,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     # Wall clock of the training loop, evals and checkpoints included (`wall` counts epochs
     # only); over all invocations of a resumed run (checkpoints saved before it: epochs only).
     elapsed_before = float(meta.get("elapsed_seconds", wall))
-    last_eval = recording = None
+    last_eval = recording = last_epoch = None
     started = time.perf_counter()
 
     def elapsed() -> float:
@@ -239,8 +265,15 @@ def train(cfg: config_lib.RunConfig) -> dict:
 
     try:
         while step < cfg.steps:
+            epoch, look = run.epoch_at(step)
+            if epoch is run.late_epoch and epoch is not last_epoch:
+                logger.message(
+                    f"env step {step}: the training shield now looks {look.horizon} agent steps "
+                    f"ahead at threshold {look.threshold:g} (late_lookahead)"
+                )
+            last_epoch = epoch
             start = time.perf_counter()
-            state, metrics = run.epoch(state)
+            state, metrics = epoch(state)
             metrics = {k: np.asarray(v)[0].item() for k, v in jax.device_get(metrics).items()}
             seconds = time.perf_counter() - start
             wall += seconds
@@ -250,6 +283,9 @@ def train(cfg: config_lib.RunConfig) -> dict:
             metrics["perf/env_steps_per_s"] = spec.env_steps_per_epoch / seconds
             metrics["perf/updates_per_s"] = metrics.get("train/updated", 0.0) / seconds
             metrics["perf/epoch_seconds"] = seconds
+            if run.late_epoch is not None:  # which stage of the look-ahead schedule collected
+                metrics["shield/horizon"] = float(look.horizon)
+                metrics["shield/threshold"] = float(look.threshold)
             logger.write({"step": step, **metrics})
             bad = _first_bad(metrics)
             if bad is not None:

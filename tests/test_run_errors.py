@@ -61,9 +61,15 @@ class _StubSpec:
 class _StubRun:
     """Stands in for train.Run: a counter as the state; the loss goes NaN at env step 300."""
 
+    late_epoch = None
+
     def __init__(self, cfg):
+        self.cfg = cfg
         self.spec = _StubSpec()
         self.eval_agent = None
+
+    def epoch_at(self, step):
+        return self.epoch, self.cfg.agent.lookahead
 
     def init_state(self, seed):
         return {"step": jnp.zeros((1,), jnp.int32), "params": jnp.ones((1, 3))}
@@ -160,3 +166,110 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
     train.prepare_run_dir(config_lib.compose(base + faster))
     with pytest.raises(config_lib.ConfigError, match="agent.world_model.deter"):
         train.prepare_run_dir(config_lib.compose(base + ["agent.world_model.deter=48"]))
+    # The eval shield changes what is measured, not what is trained; a training schedule does.
+    eval_shield = ["eval_lookahead.horizon=32", "eval_lookahead.threshold=0.5"]
+    train.prepare_run_dir(config_lib.compose(base + faster + eval_shield))
+    late = ["late_lookahead.start=1000", "late_lookahead.horizon=32"]
+    with pytest.raises(config_lib.ConfigError, match="late_lookahead.start: 0 -> 1000"):
+        train.prepare_run_dir(config_lib.compose(base + faster + late))
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["eval_lookahead.horizon=-1"], "eval_lookahead.horizon: must be an integer >= 0"),
+        (["eval_lookahead.threshold=abc"], "eval_lookahead.threshold: must be a number or null"),
+        (["late_lookahead.start=100"], "neither late_lookahead.horizon nor"),
+        (["late_lookahead.threshold=0.5"], "late_lookahead.start is 0"),
+        (["late_lookahead.start=-5", "late_lookahead.horizon=9"], "late_lookahead.start: must be"),
+    ],
+)
+def test_bad_lookahead_options_are_named(args, message):
+    from experiments import config as config_lib
+
+    with pytest.raises(config_lib.ConfigError, match=message):
+        config_lib.compose(["env=point_circle1", "preset=debug", *args])
+
+
+def test_lookahead_overrides_fill_in_from_the_agent():
+    from experiments import config as config_lib
+
+    base = ["env=point_circle1", "preset=small"]
+    cfg = config_lib.compose(base)
+    assert cfg.eval_lookahead_config() == cfg.agent.lookahead
+    assert cfg.late_lookahead_config() is None
+    late = ["late_lookahead.start=9000", "late_lookahead.threshold=2"]
+    cfg = config_lib.compose(base + ["eval_lookahead.horizon=32", *late])
+    assert cfg.eval_lookahead_config() == cfg.agent.lookahead.__class__(
+        horizon=32, threshold=cfg.agent.lookahead.threshold
+    )
+    late = cfg.late_lookahead_config()
+    assert (late.horizon, late.threshold) == (cfg.agent.lookahead.horizon, 2.0)
+
+
+class _ScheduleRun(_StubRun):
+    """A stub Run with a second-stage epoch: records which epoch function ran at which step."""
+
+    calls: list = []
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        self.late_epoch = self._late
+
+    epoch_at = None  # set to the real train.Run.epoch_at in the test
+
+    def epoch(self, state):
+        return self._step(state, "early")
+
+    def _late(self, state):
+        return self._step(state, "late")
+
+    def _step(self, state, stage):
+        self.calls.append((int(state["step"][0]), stage))
+        step = state["step"] + 100
+        metrics = {"step": step, "wm/loss": jnp.ones((1,)), "train/updated": jnp.ones((1,))}
+        return {"step": step, "params": state["params"]}, metrics
+
+
+def test_late_lookahead_switches_at_its_step_and_after_resume(tmp_path, monkeypatch):
+    """The host loop collects with the second stage from the first epoch beginning at or after
+    `late_lookahead.start`, logs which stage ran, and a resumed run picks the stage by its step."""
+    import json
+
+    from experiments import config, train
+
+    monkeypatch.setattr(_ScheduleRun, "epoch_at", train.Run.epoch_at)
+    monkeypatch.setattr(train, "build_run", _ScheduleRun)
+    monkeypatch.setattr(train, "write_artifacts", lambda *a: None)
+    _ScheduleRun.calls = []
+    args = ["env=point_circle1", "preset=debug", f"logdir={tmp_path}", "checkpoint_every=100"]
+    args += ["eval_every=100000", "late_lookahead.start=250", "late_lookahead.horizon=7"]
+    train.train(config.compose(args + ["steps=200"]))
+    train.train(config.compose(args + ["steps=500"]))  # resumes at 200
+    assert _ScheduleRun.calls == [
+        (0, "early"),
+        (100, "early"),
+        (200, "early"),
+        (300, "late"),
+        (400, "late"),
+    ]
+    lines = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
+    horizons = [(r["step"], r["shield/horizon"]) for r in lines if "shield/horizon" in r]
+    debug = config.compose(args).agent.lookahead.horizon
+    assert horizons == [(100, debug), (200, debug), (300, debug), (400, 7), (500, 7)]
+
+
+def test_run_builds_the_eval_and_late_shields():
+    """A built Run (nothing compiled yet): the eval agent carries eval_lookahead, training keeps
+    agent.lookahead until late_lookahead.start, then collects with the late settings."""
+    from experiments import config, train
+
+    args = ["env=point_circle1", "preset=debug", "eval_lookahead.horizon=5"]
+    cfg = config.compose(args + ["late_lookahead.start=1000", "late_lookahead.threshold=0.25"])
+    run = train.build_run(cfg)
+    trained = cfg.agent.lookahead
+    assert run.agent.config.lookahead == trained and trained.horizon != 5
+    assert run.eval_agent.config.lookahead.horizon == 5
+    assert run.epoch_at(999) == (run.epoch, trained)
+    epoch, late = run.epoch_at(1000)
+    assert epoch is run.late_epoch and late == trained.__class__(trained.horizon, 0.25)
