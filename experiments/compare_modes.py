@@ -20,8 +20,9 @@ the shield with those look-ahead settings (`agent.lookahead`'s fields: horizon, 
 samples, aggregate) on the same trained parameters and episodes. It asks, without retraining,
 whether looking further ahead or handing over at a lower predicted cost would reach the safe
 actor before the control actor has led it into states it cannot leave without cost. The `shield`
-row is the run's eval shield (its `eval_lookahead`, if set); every shield row's `eval/shield/*`
-metrics score that row's own horizon and threshold.
+row is the run's eval shield (its `eval_lookahead`, if set), and a `--lookahead` row changes only
+the fields it names of that shield; every shield row's `eval/shield/*` metrics score that row's
+own horizon and threshold.
 """
 
 from __future__ import annotations
