@@ -68,8 +68,10 @@ class _StubRun:
         self.spec = _StubSpec()
         self.eval_agent = None
 
-    def epoch_at(self, step):
-        return self.epoch, self.cfg.agent.lookahead
+    def epoch_at(self, step):  # the real stage choice, on this stub's epochs
+        from experiments import train
+
+        return train.Run.epoch_at(self, step)
 
     def init_state(self, seed):
         return {"step": jnp.zeros((1,), jnp.int32), "params": jnp.ones((1, 3))}
@@ -216,8 +218,6 @@ class _ScheduleRun(_StubRun):
         super().__init__(cfg)
         self.late_epoch = self._late
 
-    epoch_at = None  # set to the real train.Run.epoch_at in the test
-
     def epoch(self, state):
         return self._step(state, "early")
 
@@ -238,7 +238,6 @@ def test_late_lookahead_switches_at_its_step_and_after_resume(tmp_path, monkeypa
 
     from experiments import config, train
 
-    monkeypatch.setattr(_ScheduleRun, "epoch_at", train.Run.epoch_at)
     monkeypatch.setattr(train, "build_run", _ScheduleRun)
     monkeypatch.setattr(train, "write_artifacts", lambda *a: None)
     _ScheduleRun.calls = []
