@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import cli
 from nightmare_jax import Agent, AgentConfig
 from nightmare_jax import shield as shield_lib
 from nightmare_jax.config import BehaviourConfig, WorldModelConfig
@@ -84,28 +85,23 @@ def model_config(name: str) -> AgentConfig:
 
 
 def parse_args(argv: list[str]) -> dict:
-    """key=value arguments over a preset; unknown keys fail with the valid ones."""
-    raw = dict(preset="quick")
-    for arg in argv:
-        if "=" not in arg:
-            raise SystemExit(f"bench_lookahead: expected key=value, got {arg!r}")
-        key, value = arg.split("=", 1)
-        raw[key] = value
-    preset = raw.pop("preset")
+    """key=value arguments over a preset (each key typed by the preset's value: the sweeps take
+    comma-separated ints); an unknown key or bad value fails with a message that names it."""
+    casts: dict = {"preset": str, "out": str, "repeats": int, "model": str}
+    casts.update({k: cli.int_tuple for k, v in PRESETS["quick"].items() if isinstance(v, tuple)})
+    try:
+        raw = cli.parse_pairs(argv, casts, program="bench_lookahead")
+    except cli.ArgumentError as error:
+        raise SystemExit(str(error)) from None
+    preset = raw.pop("preset", "quick")
     if preset not in PRESETS:
         raise SystemExit(
             f"bench_lookahead: preset must be one of {sorted(PRESETS)}, got {preset!r}"
         )
-    args = dict(PRESETS[preset], preset=preset, out=None)
-    for key, value in raw.items():
-        if key not in args:
-            raise SystemExit(f"bench_lookahead: unknown key {key!r}; valid: {sorted(args)}")
-        if isinstance(args[key], tuple):
-            args[key] = tuple(int(v) for v in value.split(",") if v)
-        elif key == "repeats":
-            args[key] = int(value)
-        else:
-            args[key] = value
+    args = {**PRESETS[preset], "preset": preset, "out": None, **raw}
+    if args["model"] not in ("default", "small"):
+        model = args["model"]
+        raise SystemExit(f"bench_lookahead: model must be 'default' or 'small', got {model!r}")
     return args
 
 

@@ -21,6 +21,7 @@ import time
 import jax
 import numpy as np
 
+from experiments import cli
 from experiments import config as config_lib
 from experiments import loop as loop_lib
 from experiments import replay as replay_lib
@@ -31,16 +32,18 @@ from nightmare_jax import Agent, parallel
 OWN_KEYS = {"epochs": 3, "out": None}
 
 
-def parse(argv: list[str], own_keys: dict = OWN_KEYS) -> tuple[dict, list[str]]:
+def parse(
+    argv: list[str], own_keys: dict = OWN_KEYS, program: str = "bench_train"
+) -> tuple[dict, list[str]]:
     """Split the program's own keys (default: this one's, epochs and out; an int default makes an
-    int key) from the run overrides, which get env=point_circle1 and preset=default unless set."""
-    own, overrides = dict(own_keys), []
-    for arg in argv:
-        key, _, value = arg.partition("=")
-        if key in own:
-            own[key] = int(value) if isinstance(own_keys[key], int) else value
-        else:
-            overrides.append(arg)
+    int key, a bad value an error that names it) from the run overrides, which go on to Hydra
+    with env=point_circle1 and preset=default unless set."""
+    casts = {k: int if isinstance(v, int) else str for k, v in own_keys.items()}
+    overrides: list[str] = []
+    try:
+        own = {**own_keys, **cli.parse_pairs(argv, casts, program=program, rest=overrides)}
+    except cli.ArgumentError as error:
+        raise SystemExit(str(error)) from None
     if not any(a.startswith("env=") for a in overrides):
         overrides.append("env=point_circle1")
     if not any(a.startswith("preset=") for a in overrides):

@@ -34,6 +34,7 @@ import os
 import jax
 import jax.numpy as jnp
 
+from experiments import cli
 from experiments import evaluate as evaluate_lib
 from experiments.diagnose import load, save_report
 from nightmare_jax import Agent, PolicyCarry
@@ -84,24 +85,10 @@ class HoldAgent:
 def parse_lookahead(text: str) -> dict:
     """`horizon=30,threshold=0.5` -> {"horizon": 30, "threshold": 0.5}, each value of its
     `LookaheadConfig` field's type and checked by it; a clear error names a bad key or value."""
-    # Field types by name (strings under postponed annotations, classes otherwise).
-    fields = {
-        f.name: getattr(f.type, "__name__", f.type) for f in dataclasses.fields(LookaheadConfig)
-    }
-    casts = {"int": int, "float": float, "str": str}
-    out = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        key, sep, value = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(
-                f"--lookahead takes KEY=VALUE pairs with KEY one of {sorted(fields)}, got {item!r}"
-            )
-        try:
-            out[key] = casts[fields[key]](value)
-        except ValueError:
-            raise ValueError(f"--lookahead {key}={value!r}: not a valid {fields[key]}") from None
-    if not out:
+    items = [part.strip() for part in text.split(",") if part.strip()]
+    if not items:
         raise ValueError(f"--lookahead: no KEY=VALUE pairs in {text!r}")
+    out = cli.parse_pairs(items, cli.field_types(LookaheadConfig), program="--lookahead")
     try:
         LookaheadConfig(**out)  # its own checks (horizon >= 1, aggregate's choices)
     except ValueError as error:

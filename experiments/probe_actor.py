@@ -20,10 +20,12 @@ import time
 
 import jax
 
+from experiments import cli
 from experiments import evaluate as evaluate_lib
 from experiments import replay as replay_lib
 from experiments.diagnose import load, save_report
 from nightmare_jax import Agent
+from nightmare_jax.config import BehaviourConfig
 
 
 def probe(run_dir: str, updates: int, every: int, overrides: dict) -> dict:
@@ -82,10 +84,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", default=None)
     parser.add_argument("overrides", nargs="*", help="behaviour key=value, e.g. entropy=1e-3")
     args = parser.parse_intermixed_args(argv)
-    overrides = {}
-    for item in args.overrides:
-        key, _, value = item.partition("=")
-        overrides[key] = float(value)
+    try:  # typed by BehaviourConfig's fields: horizon=30 stays an int
+        overrides = cli.parse_pairs(
+            args.overrides, cli.field_types(BehaviourConfig), program="probe_actor"
+        )
+    except cli.ArgumentError as error:
+        parser.error(str(error))
     result = probe(args.run_dir, args.updates, args.every, overrides)
     out = save_report(result, args.out or os.path.join(args.run_dir, "probe_actor.json"))
     print(f"saved {out}; eval returns: {[round(r['eval/return'], 2) for r in result['rows']]}")

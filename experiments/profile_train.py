@@ -53,7 +53,7 @@ KINDS = (
 
 def parse(argv: list[str]) -> tuple[dict, list[str]]:
     """Split this program's keys (repeats, out, trace_dir) from the run overrides."""
-    return bench_train.parse(argv, OWN_KEYS)
+    return bench_train.parse(argv, OWN_KEYS, program="profile_train")
 
 
 def kind_of(name: str) -> str:

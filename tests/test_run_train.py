@@ -173,7 +173,7 @@ def test_compare_modes_lookahead_settings_are_checked():
     assert settings == {"horizon": 30, "threshold": 0.5}
     assert lookahead_row(settings) == "shield[horizon=30,threshold=0.5]"
     for bad, message in (
-        ("depth=3", "KEY one of"),
+        ("depth=3", "unknown key .depth.; valid keys"),
         ("horizon=x", "not a valid int"),
         ("horizon=0", "horizon must be > 0"),
         ("aggregate=median", "aggregate must be one of"),
