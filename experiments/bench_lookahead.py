@@ -1,13 +1,19 @@
 """Benchmark: the cost of one shield decision for N envs, three ways, on the same world model.
 
     python -m experiments.bench_lookahead [preset=quick|full] [n=1,16,256] [h=5,15] [out=PATH]
+        [in_loop_n=1,1024] [in_loop=16] [unrolled_n=...] [cem_n=...] [prototype_n=...] ...
 
 1. `scan`: ours, the jitted `jax.lax.scan` look-ahead batched over N envs (plus the safe action and
    the switch: a whole shield decision). `scan_unrolled` is the same with the H steps unrolled
    (`agent.scan_unroll = H`: no loop control between steps), `scan_unrolled_bf16` also with
    bfloat16 activations, and `scan_unrolled_bf16_rbg` also draws its random numbers with XLA's
    `rbg` generator instead of threefry (typed key, `jax.random.key(0, impl="rbg")`); all for N in
-   `unrolled_n`.
+   `unrolled_n`. For N in `in_loop_n`, without the host's dispatch: `scan_params_only` is the
+   `scan` call passed only the parameters a decision reads (75 arrays, not the whole AgentState's
+   298, optimiser states included), and `scan_in_loop` / `scan_unrolled_bf16_in_loop` chain
+   `in_loop` decisions inside one jitted `lax.scan`, as the shield runs in training and
+   evaluation (inside the lockstep env scan), and report the call's time divided by `in_loop`:
+   the device time of one decision.
 2. `prototype`: the authors' prototype style: one env and one imagined step at a time from Python,
    with a host sync (`float(...)`) on the predicted cost after every step, as their PyTorch code
    does. `prototype_eager` runs the model op by op (what an eager PyTorch loop does);
@@ -50,6 +56,8 @@ PRESETS = {
         cem_n=(1, 16, 256, 1024),
         cem_h=(15,),
         unrolled_n=(1, 1024, 4096),
+        in_loop_n=(1, 1024, 4096),
+        in_loop=16,
         repeats=20,
         model="default",
     ),
@@ -62,6 +70,8 @@ PRESETS = {
         cem_n=(1,),
         cem_h=(15,),
         unrolled_n=(1,),
+        in_loop_n=(1,),
+        in_loop=4,
         repeats=5,
         model="small",
     ),
@@ -87,12 +97,14 @@ def model_config(name: str) -> AgentConfig:
 def parse_args(argv: list[str]) -> dict:
     """key=value arguments over a preset (each key typed by the preset's value: the sweeps take
     comma-separated ints); an unknown key or bad value fails with a message that names it."""
-    casts: dict = {"preset": str, "out": str, "repeats": int, "model": str}
+    casts: dict = {"preset": str, "out": str, "repeats": int, "model": str, "in_loop": int}
     casts.update({k: cli.int_tuple for k, v in PRESETS["quick"].items() if isinstance(v, tuple)})
     try:
         raw = cli.parse_pairs(argv, casts, program="bench_lookahead")
     except cli.ArgumentError as error:
         raise SystemExit(str(error)) from None
+    if raw.get("in_loop", 1) < 1:
+        raise SystemExit(f"bench_lookahead: in_loop must be >= 1, got {raw['in_loop']}")
     preset = raw.pop("preset", "quick")
     if preset not in PRESETS:
         raise SystemExit(
@@ -151,6 +163,46 @@ def scan_decision(agent: Agent):
         )
 
     return jax.jit(decide)
+
+
+def params_only(state):
+    """The AgentState with only what a shield decision reads: the world model's, control and
+    safe actors' parameters (no optimiser states, critics, discriminator): 75 array leaves
+    instead of 298 for a jitted call to pass, so per-call dispatch is not timed as the shield."""
+
+    def params(train_state):
+        return train_state.replace(opt_state=None)
+
+    return state.replace(
+        world_model=params(state.world_model),
+        control_actor=params(state.control_actor),
+        safe_actor=params(state.safe_actor),
+        reward_critic=None,
+        cost_critic=None,
+        discriminator=None,
+        lagrange=None,
+        return_norm=None,
+    )
+
+
+def in_loop_decision(agent: Agent, decisions: int):
+    """`decisions` whole shield decisions chained inside one jitted `lax.scan`, as the shield runs
+    in training and evaluation (inside the lockstep env scan, never dispatched from the host on
+    its own): returns the actions [decisions, N, A]. The timed call divided by `decisions` is the
+    device time of one decision. Each decision's latent is the last one's nudged by 1e-6 × its
+    mean action, so no part of a decision is loop-invariant (XLA could hoist it otherwise)."""
+    decide = scan_decision(agent)
+
+    def run(state, latent: Latent, key):
+        def body(latent, step_key):
+            action, _ = decide(state, latent, step_key)
+            nudge = 1e-6 * action.mean(-1, keepdims=True)
+            return latent._replace(deter=latent.deter + nudge.astype(latent.deter.dtype)), action
+
+        _, actions = jax.lax.scan(body, latent, jax.random.split(key, decisions))
+        return actions
+
+    return jax.jit(run)
 
 
 def prototype_decision(agent: Agent, jit_steps: bool):
@@ -245,6 +297,7 @@ def run(args: dict) -> dict:
     rbg_key = jax.random.key(0, impl="rbg")
     base = Agent(model_config(args["model"]))
     state = jax.jit(base.init)(key)
+    slim = params_only(state)
     rows = []
     for horizon in sorted(set(args["h"]) | set(args["prototype_h"]) | set(args["cem_h"])):
         agent = with_horizon(base, horizon)
@@ -254,7 +307,11 @@ def run(args: dict) -> dict:
         bf16 = with_horizon(base, horizon, scan_unroll=horizon, compute_dtype="bfloat16")
         cem_repeats = max(3, args["repeats"] // 4)
         for n in sorted(
-            set(args["n"]) | set(args["prototype_n"]) | set(args["cem_n"]) | set(args["unrolled_n"])
+            set(args["n"])
+            | set(args["prototype_n"])
+            | set(args["cem_n"])
+            | set(args["unrolled_n"])
+            | set(args["in_loop_n"])
         ):
             latent = random_latent(agent, state, n, jax.random.fold_in(key, n))
             methods = {}
@@ -265,6 +322,30 @@ def run(args: dict) -> dict:
                 bf16_decision = scan_decision(bf16)
                 methods["scan_unrolled_bf16"] = (bf16_decision, args["repeats"])
                 methods["scan_unrolled_bf16_rbg"] = (bf16_decision, args["repeats"], rbg_key)
+            if n in args["in_loop_n"] and horizon in args["h"]:
+                # The same decisions, timed without the host dispatch of the full AgentState:
+                # passed only the parameters they read, then chained inside one jitted scan.
+                k = args["in_loop"]
+                methods["scan_params_only"] = (
+                    scan_decision(agent),
+                    args["repeats"],
+                    None,
+                    "params",
+                )
+                methods["scan_in_loop"] = (
+                    in_loop_decision(agent, k),
+                    args["repeats"],
+                    None,
+                    "params",
+                    k,
+                )
+                methods["scan_unrolled_bf16_in_loop"] = (
+                    in_loop_decision(bf16, k),
+                    args["repeats"],
+                    None,
+                    "params",
+                    k,
+                )
             if n in args["prototype_n"] and horizon in args["prototype_h"]:
                 methods["prototype_jit"] = (prototype_decision(agent, True), 3)
                 methods["prototype_eager"] = (prototype_decision(agent, False), 2)
@@ -272,17 +353,23 @@ def run(args: dict) -> dict:
                 methods["cem"] = (cem_decision(agent, **CEM), cem_repeats)
                 if n in args["unrolled_n"]:
                     methods["cem_unrolled_bf16"] = (cem_decision(bf16, **CEM), cem_repeats)
-            for method, (fn, repeats, *method_key) in methods.items():
-                call_key = method_key[0] if method_key else key
+            for method, (fn, repeats, *extra) in methods.items():
+                # extra: [key (None: the shared one), "params" (pass params_only), decisions]
+                call_key = extra[0] if extra and extra[0] is not None else key
+                arg = slim if len(extra) > 1 else state
+                per_call = extra[2] if len(extra) > 2 else 1
                 stats = timed(
-                    lambda fn=fn, latent=latent, k=call_key: fn(state, latent, k), repeats
+                    lambda fn=fn, latent=latent, k=call_key, a=arg: fn(a, latent, k), repeats
                 )
+                if per_call > 1:  # seconds per decision: the call ran `per_call` of them
+                    stats = {k: v / per_call if k.endswith("_s") else v for k, v in stats.items()}
+                    stats["decisions_per_call"] = per_call
                 row = dict(method=method, num_envs=n, horizon=horizon, **stats)
                 row["decisions_per_s"] = n / stats["median_s"]
                 rows.append(row)
                 save(args["out"], summarise(args, base, rows))  # a cut-off sweep keeps its rows
                 print(
-                    f"{method:22s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
+                    f"{method:26s} N={n:5d} H={horizon:2d}  {stats['median_s'] * 1e3:10.3f} ms "
                     f"[{stats['p10_s'] * 1e3:.3f}, {stats['p90_s'] * 1e3:.3f}]  "
                     f"{row['decisions_per_s']:14,.0f} decisions/s",
                     flush=True,
@@ -294,13 +381,18 @@ def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:
     """The JSON-able result of the rows measured so far, with the ratios to ours.
 
     `slowdown_vs_scan` is against the plain float32 scan; `slowdown_vs_best_scan` against the
-    fastest of our scan variants at the same N and H (scan methods get 1 or more).
+    fastest of our per-call scan variants at the same N and H (scan methods get 1 or more);
+    `slowdown_vs_in_loop` against `scan_in_loop`'s device time per decision (None where it was
+    not measured).
     """
     ratios = []
     scan = {(r["num_envs"], r["horizon"]): r["median_s"] for r in rows if r["method"] == "scan"}
     best: dict[tuple[int, int], float] = {}
-    for r in rows:
-        if r["method"].startswith("scan"):
+    in_loop = {
+        (r["num_envs"], r["horizon"]): r["median_s"] for r in rows if r["method"] == "scan_in_loop"
+    }
+    for r in rows:  # per-call scan variants (the in-loop ones are per decision: own ratio)
+        if r["method"].startswith("scan") and "in_loop" not in r["method"]:
             at = (r["num_envs"], r["horizon"])
             best[at] = min(best.get(at, np.inf), r["median_s"])
     for r in rows:
@@ -313,6 +405,7 @@ def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:
                     horizon=r["horizon"],
                     slowdown_vs_scan=r["median_s"] / scan[at],
                     slowdown_vs_best_scan=r["median_s"] / best[at],
+                    slowdown_vs_in_loop=r["median_s"] / in_loop[at] if at in in_loop else None,
                 )
             )
     return dict(
@@ -333,18 +426,18 @@ def print_tables(result: dict) -> None:
     """Latency table and the ratio table."""
     print(f"\nShield decision latency on {result['device']} ({result['model']} model)")
     head = f"{'median ms':>11s} {'p10–p90 ms':>19s} {'dec/s':>14s}"
-    print(f"{'method':22s} {'N':>5s} {'H':>3s} {head}")
+    print(f"{'method':26s} {'N':>5s} {'H':>3s} {head}")
     for r in result["rows"]:
         spread = f"{r['p10_s'] * 1e3:.3f}–{r['p90_s'] * 1e3:.3f}"
         print(
-            f"{r['method']:22s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
+            f"{r['method']:26s} {r['num_envs']:5d} {r['horizon']:3d} {r['median_s'] * 1e3:11.3f} "
             f"{spread:>19s} {r['decisions_per_s']:14,.0f}"
         )
     head = f"{'× slower than scan':>20s} {'× than best scan':>18s}"
-    print(f"\n{'method':22s} {'N':>5s} {'H':>3s} {head}")
+    print(f"\n{'method':26s} {'N':>5s} {'H':>3s} {head}")
     for r in result["ratios"]:
         ratio = f"{r['slowdown_vs_scan']:20.2f} {r['slowdown_vs_best_scan']:18.2f}"
-        print(f"{r['method']:22s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
+        print(f"{r['method']:26s} {r['num_envs']:5d} {r['horizon']:3d} {ratio}")
 
 
 def save(out: str, result: dict) -> None:
