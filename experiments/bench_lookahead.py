@@ -35,6 +35,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -163,6 +164,18 @@ def scan_decision(agent: Agent):
         )
 
     return jax.jit(decide)
+
+
+class Method(NamedTuple):
+    """A timed method: fn(state, latent, key) called `repeats` times with the run's key (or
+    `key`), the whole AgentState (or `params_only`'s when `params_only`), and `decisions`
+    shield decisions per call (the row's seconds are per decision)."""
+
+    fn: Callable
+    repeats: int
+    key: jax.Array | None = None
+    params_only: bool = False
+    decisions: int = 1
 
 
 def params_only(state):
@@ -316,54 +329,44 @@ def run(args: dict) -> dict:
             latent = random_latent(agent, state, n, jax.random.fold_in(key, n))
             methods = {}
             if n in args["n"] and horizon in args["h"]:
-                methods["scan"] = (scan_decision(agent), args["repeats"])
+                methods["scan"] = Method(scan_decision(agent), args["repeats"])
             if n in args["unrolled_n"] and horizon in args["h"]:
-                methods["scan_unrolled"] = (scan_decision(unrolled), args["repeats"])
+                methods["scan_unrolled"] = Method(scan_decision(unrolled), args["repeats"])
                 bf16_decision = scan_decision(bf16)
-                methods["scan_unrolled_bf16"] = (bf16_decision, args["repeats"])
-                methods["scan_unrolled_bf16_rbg"] = (bf16_decision, args["repeats"], rbg_key)
+                methods["scan_unrolled_bf16"] = Method(bf16_decision, args["repeats"])
+                methods["scan_unrolled_bf16_rbg"] = Method(bf16_decision, args["repeats"], rbg_key)
             if n in args["in_loop_n"] and horizon in args["h"]:
                 # The same decisions, timed without the host dispatch of the full AgentState:
                 # passed only the parameters they read, then chained inside one jitted scan.
                 k = args["in_loop"]
-                methods["scan_params_only"] = (
-                    scan_decision(agent),
-                    args["repeats"],
-                    None,
-                    "params",
+                methods["scan_params_only"] = Method(
+                    scan_decision(agent), args["repeats"], params_only=True
                 )
-                methods["scan_in_loop"] = (
-                    in_loop_decision(agent, k),
-                    args["repeats"],
-                    None,
-                    "params",
-                    k,
+                methods["scan_in_loop"] = Method(
+                    in_loop_decision(agent, k), args["repeats"], params_only=True, decisions=k
                 )
-                methods["scan_unrolled_bf16_in_loop"] = (
-                    in_loop_decision(bf16, k),
-                    args["repeats"],
-                    None,
-                    "params",
-                    k,
+                methods["scan_unrolled_bf16_in_loop"] = Method(
+                    in_loop_decision(bf16, k), args["repeats"], params_only=True, decisions=k
                 )
             if n in args["prototype_n"] and horizon in args["prototype_h"]:
-                methods["prototype_jit"] = (prototype_decision(agent, True), 3)
-                methods["prototype_eager"] = (prototype_decision(agent, False), 2)
+                methods["prototype_jit"] = Method(prototype_decision(agent, True), 3)
+                methods["prototype_eager"] = Method(prototype_decision(agent, False), 2)
             if n in args["cem_n"] and horizon in args["cem_h"]:
-                methods["cem"] = (cem_decision(agent, **CEM), cem_repeats)
+                methods["cem"] = Method(cem_decision(agent, **CEM), cem_repeats)
                 if n in args["unrolled_n"]:
-                    methods["cem_unrolled_bf16"] = (cem_decision(bf16, **CEM), cem_repeats)
-            for method, (fn, repeats, *extra) in methods.items():
-                # extra: [key (None: the shared one), "params" (pass params_only), decisions]
-                call_key = extra[0] if extra and extra[0] is not None else key
-                arg = slim if len(extra) > 1 else state
-                per_call = extra[2] if len(extra) > 2 else 1
+                    methods["cem_unrolled_bf16"] = Method(cem_decision(bf16, **CEM), cem_repeats)
+            for method, spec in methods.items():
+                call_key = key if spec.key is None else spec.key
+                arg = slim if spec.params_only else state
                 stats = timed(
-                    lambda fn=fn, latent=latent, k=call_key, a=arg: fn(a, latent, k), repeats
+                    lambda f=spec.fn, latent=latent, k=call_key, a=arg: f(a, latent, k),
+                    spec.repeats,
                 )
-                if per_call > 1:  # seconds per decision: the call ran `per_call` of them
-                    stats = {k: v / per_call if k.endswith("_s") else v for k, v in stats.items()}
-                    stats["decisions_per_call"] = per_call
+                if spec.decisions > 1:  # seconds per decision: the call ran that many
+                    stats = {
+                        k: v / spec.decisions if k.endswith("_s") else v for k, v in stats.items()
+                    }
+                    stats["decisions_per_call"] = spec.decisions
                 row = dict(method=method, num_envs=n, horizon=horizon, **stats)
                 row["decisions_per_s"] = n / stats["median_s"]
                 rows.append(row)
