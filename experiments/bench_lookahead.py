@@ -9,8 +9,9 @@
    bfloat16 activations, and `scan_unrolled_bf16_rbg` also draws its random numbers with XLA's
    `rbg` generator instead of threefry (typed key, `jax.random.key(0, impl="rbg")`); all for N in
    `unrolled_n`. For N in `in_loop_n`, without the host's dispatch: `scan_params_only` is the
-   `scan` call passed only the parameters a decision reads (75 arrays, not the whole AgentState's
-   298, optimiser states included), and `scan_in_loop` / `scan_unrolled_bf16_in_loop` chain
+   `scan` call passed only the parameters a decision reads (83 arrays for the paper-scale model,
+   not the whole AgentState's 322, optimiser states included; 75 of 298 for the small one), and
+   `scan_in_loop` / `scan_unrolled_bf16_in_loop` chain
    `in_loop` decisions inside one jitted `lax.scan`, as the shield runs in training and
    evaluation (inside the lockstep env scan), and report the call's time divided by `in_loop`:
    the device time of one decision.
@@ -180,8 +181,9 @@ class Method(NamedTuple):
 
 def params_only(state):
     """The AgentState with only what a shield decision reads: the world model's, control and
-    safe actors' parameters (no optimiser states, critics, discriminator): 75 array leaves
-    instead of 298 for a jitted call to pass, so per-call dispatch is not timed as the shield."""
+    safe actors' parameters (no optimiser states, critics, discriminator): 83 array leaves
+    instead of 322 for a jitted call to pass at the paper-scale model (75 of 298 at the small
+    one), so per-call dispatch is not timed as the shield."""
 
     def params(train_state):
         return train_state.replace(opt_state=None)

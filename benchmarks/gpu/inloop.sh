@@ -1,7 +1,7 @@
 # GPU call (≈ 9 min): where the shield's ≈ 1.7 ms floor at N = 1 goes. bench_lookahead at the
 # paper-scale model, H = 15, N = 1 and 1,024, with the rows of 2026-12-17: `scan_params_only`
-# (the per-call decision passed only the 75 parameter arrays it reads instead of the whole
-# AgentState's 298: how much of the floor is the host's dispatch) and `scan_in_loop` /
+# (the per-call decision passed only the 83 parameter arrays it reads instead of the whole
+# AgentState's 322: how much of the floor is the host's dispatch) and `scan_in_loop` /
 # `scan_unrolled_bf16_in_loop` (16 decisions chained in one jitted scan, as the shield runs in
 # training: the device time per decision), beside `scan`, the unrolled variants and CEM at 1,024
 # (JSON inloop_default.json). Then the dispatch-free rows alone at H = 5 and 30 (inloop_h5_h30.json):
