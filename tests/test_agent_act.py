@@ -217,3 +217,23 @@ def test_scan_unroll_gives_the_same_numbers(agent, state, pieces):
     for got, want in zip(got_all, want_all, strict=True):
         for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
             np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5)
+
+
+def test_bench_lookahead_dispatch_free_rows_time_the_same_decisions(agent, state):
+    """bench_lookahead's `scan_params_only` acts exactly like `scan` on the full state, and
+    `scan_in_loop`'s first chained decision is `scan`'s for the same key, its later ones their
+    own (no decision hoisted out of the loop)."""
+    from experiments import bench_lookahead as bl
+
+    key = jax.random.key(1)
+    slim = bl.params_only(state)
+    assert len(jax.tree.leaves(slim)) < len(jax.tree.leaves(state)) // 2
+    latent = bl.random_latent(agent, state, N, key)
+    decide = bl.scan_decision(agent)
+    for got, want in zip(decide(slim, latent, key), decide(state, latent, key), strict=True):
+        np.testing.assert_array_equal(got, want)
+    actions = bl.in_loop_decision(agent, 3)(slim, latent, key)
+    assert actions.shape == (3, N, agent.config.action_size)
+    first, _ = decide(slim, latent, jax.random.split(key, 3)[0])
+    np.testing.assert_allclose(actions[0], first, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(actions[1], actions[2])
