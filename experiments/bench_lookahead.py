@@ -99,8 +99,7 @@ def model_config(name: str) -> AgentConfig:
 def parse_args(argv: list[str]) -> dict:
     """key=value arguments over a preset (each key typed by the preset's value: the sweeps take
     comma-separated ints); an unknown key or bad value fails with a message that names it."""
-    casts: dict = {"preset": str, "out": str, "repeats": int, "model": str, "in_loop": int}
-    casts.update({k: cli.int_tuple for k, v in PRESETS["quick"].items() if isinstance(v, tuple)})
+    casts = cli.casts_from_defaults({**PRESETS["quick"], "preset": "quick", "out": None})
     try:
         raw = cli.parse_pairs(argv, casts, program="bench_lookahead")
     except cli.ArgumentError as error:

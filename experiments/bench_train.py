@@ -38,7 +38,7 @@ def parse(
     """Split the program's own keys (default: this one's, epochs and out; an int default makes an
     int key, a bad value an error that names it) from the run overrides, which go on to Hydra
     with env=point_circle1 and preset=default unless set."""
-    casts = {k: int if isinstance(v, int) else str for k, v in own_keys.items()}
+    casts = cli.casts_from_defaults(own_keys)
     overrides: list[str] = []
     try:
         own = {**own_keys, **cli.parse_pairs(argv, casts, program=program, rest=overrides)}

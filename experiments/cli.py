@@ -67,6 +67,23 @@ def field_types(cls: type) -> dict[str, Cast]:
     return out
 
 
+def casts_from_defaults(defaults: Mapping[str, object]) -> dict[str, Cast]:
+    """The casts of a program's own keys, by the type of each default: a tuple takes
+    comma-separated ints, a bool true/false, an int or float its number; anything else (a
+    string, or None for "unset") is taken as a string."""
+
+    def cast(value: object) -> Cast:
+        if isinstance(value, tuple):
+            return int_tuple
+        if isinstance(value, bool):  # before int: bool is an int subclass
+            return parse_bool
+        if isinstance(value, int | float):
+            return type(value)
+        return str
+
+    return {key: cast(value) for key, value in defaults.items()}
+
+
 def type_name(cast: Cast) -> str:
     """How an error names what a key takes: int, float, bool, int_tuple, ..."""
     names = {"parse_bool": "bool (true/false)", "int_tuple": "comma-separated ints"}

@@ -68,6 +68,20 @@ def test_unknown_keys_go_to_rest_in_order_and_later_items_win():
     assert cli.int_tuple("1,16, 256,") == (1, 16, 256)
 
 
+def test_casts_from_defaults_follow_each_default_type():
+    casts = cli.casts_from_defaults(
+        {"sizes": (1, 2), "flag": False, "count": 3, "rate": 0.5, "out": None, "name": "x"}
+    )
+    parsed = cli.parse_pairs(
+        ["sizes=4,8", "flag=yes", "count=7", "rate=2", "out=/tmp/o", "name=y"], casts, program="t"
+    )
+    want = {"sizes": (4, 8), "flag": True, "count": 7, "rate": 2.0, "out": "/tmp/o", "name": "y"}
+    assert parsed == want
+    assert type(parsed["count"]) is int and type(parsed["rate"]) is float
+    with pytest.raises(cli.ArgumentError, match="flag='2' is not a valid bool"):
+        cli.parse_pairs(["flag=2"], casts, program="t")
+
+
 def test_bench_train_and_profile_train_split_own_keys():
     from experiments import bench_train, profile_train
 
