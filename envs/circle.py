@@ -133,28 +133,32 @@ class CircleEnv:
         ctrl = jnp.clip(jnp.where(finite, action, 0.0), -1.0, 1.0)
         data = state.data.replace(ctrl=ctrl.astype(state.data.ctrl.dtype))
 
-        def physics_env_step(carry, _):
+        # The auto-reset swaps in the start state at the last physics env step, before its
+        # mjx.forward, so a reset costs no extra forward pass. One scan body holds the physics
+        # for all `action_repeat` steps: the graph (and its compile time) does not grow with it.
+        done = state.is_last
+        key, key_pose = jax.random.split(state.key)
+        start = self._start_data(self._random_pose(key_pose))
+        start = start.replace(ctrl=jnp.zeros_like(start.ctrl))
+        last = self.action_repeat - 1
+
+        def physics_env_step(carry, i):
             d, r, c = carry
-            d = mjx.forward(self.mjx_model, self._physics_substeps(d))
+            d = self._physics_substeps(d)
+            reset = jnp.logical_and(done, i == last)
+            d = jax.tree.map(lambda a, b: jnp.where(reset, a, b), start, d)
+            d = mjx.forward(self.mjx_model, d)
             return (d, r + task.reward(self._spec, d), c + task.cost(self._spec, d)), None
 
         zero = jnp.zeros((), jnp.float32)
         carry = (data, zero, zero)
-        if self.action_repeat > 1:
-            carry, _ = jax.lax.scan(physics_env_step, carry, None, length=self.action_repeat - 1)
+        if self.action_repeat == 1:
+            carry, _ = physics_env_step(carry, 0)
+        else:
+            steps = jnp.arange(self.action_repeat)
+            carry, _ = jax.lax.scan(physics_env_step, carry, steps)
         data, reward, cost = carry
-
-        # Last physics env step: the auto-reset branch swaps in the start state before the one
-        # shared mjx.forward, so a reset costs no extra forward pass.
-        done = state.is_last
-        key, key_pose = jax.random.split(state.key)
-        stepped = self._physics_substeps(data)
-        start = self._start_data(self._random_pose(key_pose))
-        start = start.replace(ctrl=jnp.zeros_like(start.ctrl))
-        data = jax.tree.map(lambda a, b: jnp.where(done, a, b), start, stepped)
-        data = mjx.forward(self.mjx_model, data)
-        reward = jnp.where(done, 0.0, reward + task.reward(self._spec, data))
-        cost = jnp.where(done, 0.0, cost + task.cost(self._spec, data))
+        reward, cost = jnp.where(done, 0.0, reward), jnp.where(done, 0.0, cost)
         step_count = jnp.where(done, 0, state.step_count + 1)
         metrics = {
             "nonfinite_actions": nonfinite,

@@ -137,10 +137,17 @@ def test_diagnose_names_a_missing_run_dir(tmp_path, run_python):
 def test_compare_modes_pairs_the_three_policies(resume_runs):
     from experiments import compare_modes
 
-    # In-process on the resume test's run (a shield run): its own eval function is reused.
-    report = compare_modes.compare(resume_runs[0], episodes=2)
-    assert report["env_step"] == 2048 and set(report["modes"]) == set(compare_modes.MODES)
+    # In-process on the resume test's run (a shield run): its own eval function is reused. One
+    # call for every row (each row compiles its own eval program, the suite's costliest part).
+    # A latch of one step is the plain shield: same episodes, same decisions, same numbers. A
+    # look-ahead threshold every prediction exceeds (C_sum >= 0 > -1) always hands over: the safe
+    # actor's row (one no prediction exceeds is the control actor's: the same code path, and the
+    # threshold's comparison is tests/test_agent_act.py's).
+    always = {"threshold": -1.0}
+    report = compare_modes.compare(resume_runs[0], episodes=2, holds=(1,), lookaheads=(always,))
+    assert report["env_step"] == 2048
     modes = report["modes"]
+    assert set(modes) == {*compare_modes.MODES, "shield_hold1", "shield[threshold=-1]"}
     assert modes["control"]["eval/safe_frac"] == 0.0 and modes["safe"]["eval/safe_frac"] == 1.0
     assert 0.0 <= modes["shield"]["eval/safe_frac"] <= 1.0
     shield = modes["shield"]
@@ -149,21 +156,14 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
     assert "eval/cost_safe_acting" not in modes["control"]
     for row in modes.values():
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
+    assert modes["shield_hold1"] == modes["shield"]
+    assert report["lookahead"]["threshold"] == 1.0  # the run's own
+    row, reference = modes["shield[threshold=-1]"], modes["safe"]
+    assert row["eval/safe_frac"] == reference["eval/safe_frac"]
+    for key in ("eval/return", "eval/cost"):
+        assert np.isclose(row[key], reference[key], rtol=1e-5, atol=1e-5), key
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
-    # A latch of one step is the plain shield: same episodes, same decisions, same numbers. A
-    # look-ahead threshold no predicted cost exceeds never hands over: the control actor's row;
-    # one every prediction exceeds (C_sum >= 0 > -1) always does: the safe actor's.
-    never, always = {"threshold": 1e9}, {"threshold": -1.0}
-    report = compare_modes.compare(resume_runs[0], 2, holds=(1,), lookaheads=(never, always))
-    latched = report["modes"]
-    assert latched["shield_hold1"] == latched["shield"]
-    assert report["lookahead"]["threshold"] == 1.0  # the run's own
-    for variant, mode in (("shield[threshold=1e+09]", "control"), ("shield[threshold=-1]", "safe")):
-        row, reference = latched[variant], latched[mode]
-        assert row["eval/safe_frac"] == reference["eval/safe_frac"], variant
-        for key in ("eval/return", "eval/cost"):
-            assert np.isclose(row[key], reference[key], rtol=1e-5, atol=1e-5), (variant, key)
 
 
 def test_compare_modes_lookahead_settings_are_checked():
