@@ -160,7 +160,7 @@ def scan_decision(agent: Agent):
         result = agent.lookahead(state, latent, look_key)
         safe = agent.safe_action(state.safe_actor.params, latent, safe_key)
         return shield_lib.switch(
-            result.cost_sum, agent.config.lookahead.threshold, result.control_action, safe
+            result.cost_sum, agent.config.lookahead.bound, result.control_action, safe
         )
 
     return jax.jit(decide)
@@ -227,7 +227,7 @@ def prototype_decision(agent: Agent, jit_steps: bool):
     cost = wrap(agent.cost_mean)
     safe_policy = wrap(agent.safe_action)
     horizon = agent.config.lookahead.horizon
-    threshold = agent.config.lookahead.threshold
+    threshold = agent.config.lookahead.bound
 
     def decide(state, latent: Latent, key):
         wm_params = state.world_model.params
@@ -255,7 +255,7 @@ def prototype_decision(agent: Agent, jit_steps: bool):
 def cem_decision(agent: Agent, samples: int, iterations: int, elites: int):
     """Jitted SafeDreamer-style constrained CEM for latent[N]: plan H actions, return the first."""
     horizon = agent.config.lookahead.horizon
-    cost_limit = agent.config.lookahead.threshold
+    cost_limit = agent.config.lookahead.bound
     action_size = agent.config.action_size
     world_model = agent.world_model
 

@@ -17,12 +17,13 @@ into: if a long hold still costs far more than the safe actor alone, it is the l
 
 `--lookahead horizon=30,threshold=0.5` (repeatable) adds a row `shield[horizon=30,threshold=0.5]`:
 the shield with those look-ahead settings (`agent.lookahead`'s fields: horizon, threshold,
-samples, aggregate) on the same trained parameters and episodes. It asks, without retraining,
-whether looking further ahead or handing over at a lower predicted cost would reach the safe
-actor before the control actor has led it into states it cannot leave without cost. The `shield`
-row is the run's eval shield (its `eval_lookahead`, if set), and a `--lookahead` row changes only
-the fields it names of that shield; every shield row's `eval/shield/*` metrics score that row's
-own horizon and threshold.
+samples, aggregate, per_step) on the same trained parameters and episodes. It asks, without
+retraining, whether looking further ahead or handing over at a lower predicted cost would reach
+the safe actor before the control actor has led it into states it cannot leave without cost.
+The `shield` row is the run's eval shield (its `eval_lookahead`, if set), and a `--lookahead` row
+changes only the fields it names of that shield; every shield row's `eval/shield/*` metrics score
+that row's own horizon and threshold. `per_step=true` states the threshold per predicted step, so
+`horizon=32,threshold=0.111,per_step=true` is as strict per step as an 8-step shield at 1.
 """
 
 from __future__ import annotations

@@ -197,7 +197,7 @@ class Run:
         metrics = evaluate_lib.summarise(
             outputs,
             horizon=look.horizon,
-            threshold=look.threshold,
+            threshold=look.bound,
             shield=cfg.policy == "shield",
         )
         return metrics, outputs[0][0]
@@ -268,8 +268,8 @@ def train(cfg: config_lib.RunConfig) -> dict:
             epoch, look = run.epoch_at(step)
             if epoch is run.late_epoch and epoch is not last_epoch:
                 logger.message(
-                    f"env step {step}: the training shield now looks {look.horizon} agent steps "
-                    f"ahead at threshold {look.threshold:g} (late_lookahead)"
+                    f"env step {step}: the training shield now looks ahead {look.describe()} "
+                    "(late_lookahead)"
                 )
             last_epoch = epoch
             start = time.perf_counter()
@@ -285,7 +285,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
             metrics["perf/epoch_seconds"] = seconds
             if run.late_epoch is not None:  # which stage of the look-ahead schedule collected
                 metrics["shield/horizon"] = float(look.horizon)
-                metrics["shield/threshold"] = float(look.threshold)
+                metrics["shield/threshold"] = float(look.bound)  # what C_sum is compared with
             logger.write({"step": step, **metrics})
             bad = _first_bad(metrics)
             if bad is not None:

@@ -210,7 +210,7 @@ class Agent:
         safe = self.safe_action(state.safe_actor.params, latent, safe_key if explore else None)
         if mode == "shield":
             action, use_safe = shield_lib.switch(
-                result.cost_sum, self.config.lookahead.threshold, result.control_action, safe
+                result.cost_sum, self.config.lookahead.bound, result.control_action, safe
             )
         elif mode == "control":
             action, use_safe = result.control_action, jnp.zeros(is_first.shape, bool)

@@ -199,16 +199,36 @@ class LagrangeConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LookaheadConfig:
-    """The shield (paper Alg. 1, spec §5): H-step control rollout, switch when C_sum > threshold."""
+    """The shield (paper Alg. 1, spec §5): H-step control rollout, switch when C_sum > `bound`.
+
+    C_sum adds H + 1 predicted costs (s_t and H imagined steps), so at a fixed `threshold` a longer
+    horizon is also a stricter shield. `per_step: true` states the threshold per predicted step
+    instead (the bound is then threshold · (H + 1)): a horizon sweep at one per-step strictness.
+    """
 
     horizon: int = 15
-    threshold: float = 1.0  # b_s, not the episodic budget
+    threshold: float = 1.0  # b_s, not the episodic budget (per predicted step if per_step)
     samples: int = 1  # control rollouts per env (> 1 is beyond the paper)
     aggregate: str = "max"  # how several rollouts' C_sum combine
+    per_step: bool = False  # threshold per predicted step: bound = threshold · (horizon + 1)
 
     def __post_init__(self):
         _positive("LookaheadConfig", horizon=self.horizon, samples=self.samples)
         _choice("LookaheadConfig", "aggregate", self.aggregate, AGGREGATE_CHOICES)
+        if not isinstance(self.per_step, bool):
+            raise ValueError(
+                f"LookaheadConfig.per_step must be true or false, got {self.per_step!r}"
+            )
+
+    @property
+    def bound(self) -> float:
+        """The b_s that C_sum is compared with: `threshold`, times H + 1 if `per_step`."""
+        return self.threshold * (self.horizon + 1) if self.per_step else self.threshold
+
+    def describe(self) -> str:
+        """`15 steps, threshold 1` or `32 steps, threshold 0.1 per step (bound 3.3)`."""
+        text = f"{self.horizon} steps, threshold {self.threshold:g}"
+        return f"{text} per step (bound {self.bound:g})" if self.per_step else text
 
 
 @dataclasses.dataclass(frozen=True)

@@ -49,6 +49,12 @@ def _run_python(
 
 
 @pytest.fixture(scope="session")
+def jax_cache_dir() -> str:
+    """The suite's persistent compilation cache, for subprocesses that set their own."""
+    return _CACHE
+
+
+@pytest.fixture(scope="session")
 def run_python():
     """The tests' one way to run a subprocess: `run_python(args, timeout, devices=1, env=None)`."""
     return _run_python

@@ -1,5 +1,6 @@
 """act and the shield: structure, Alg. 1 switch at the threshold, scan == Python loop, resets."""
 
+import dataclasses
 import functools
 
 import chex
@@ -113,6 +114,27 @@ def test_shield_switches_exactly_above_threshold(agent, state, act, pieces, fact
     assert not np.allclose(safe, result.control_action)
     np.testing.assert_allclose(new_carry.prev_action, action)
     np.testing.assert_allclose(info["shield/safe_action"], safe, rtol=1e-6, atol=1e-6)
+
+
+def test_per_step_threshold_bounds_the_sum_at_threshold_times_h_plus_one(agent, state, act):
+    """lookahead.per_step: threshold b / (H + 1) per step is the plain shield at b (same switch,
+    same actions), on both sides of the bound."""
+    look = agent.config.lookahead
+    H = look.horizon
+    per_step = dataclasses.replace(look, threshold=look.threshold / (H + 1), per_step=True)
+    assert per_step.bound == pytest.approx(look.threshold, rel=1e-6)
+    assert per_step.describe().endswith(f"per step (bound {look.threshold:g})")
+    per_step_act = jax.jit(Agent(dataclasses.replace(agent.config, lookahead=per_step)).act)
+    carry, image, is_first = agent.init_policy(N), _images(jax.random.key(3)), jnp.ones(N, bool)
+    switched = []
+    for factor in (0.98, 1.02):
+        s = _with_cost_head(state, constant=factor * look.threshold / (H + 1))
+        want, _, want_info = act(s, carry, image, is_first, jax.random.key(4))
+        got, _, info = per_step_act(s, carry, image, is_first, jax.random.key(4))
+        np.testing.assert_array_equal(info["shield/use_safe"], want_info["shield/use_safe"])
+        np.testing.assert_array_equal(got, want)
+        switched.append(bool(info["shield/use_safe"].all()))
+    assert switched == [False, True]
 
 
 def test_lookahead_scan_equals_python_loop(agent, state, pieces):

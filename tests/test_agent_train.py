@@ -3,7 +3,6 @@
 One jitted train_step (tiny config) is compiled once per module and shared by every test here.
 """
 
-import os
 import textwrap
 
 import chex
@@ -14,8 +13,6 @@ import pytest
 
 from nightmare_jax import Agent, AgentState
 from nightmare_jax.testing import synthetic_batch, tiny_config
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 REQUIRED_METRICS = (
     "wm/loss",
@@ -164,12 +161,11 @@ PMAP_SCRIPT = textwrap.dedent(
 )
 
 
-def test_pmap_matches_single_device(step, state, batch, tmp_path, run_python):
+def test_pmap_matches_single_device(step, state, batch, tmp_path, run_python, jax_cache_dir):
     out = tmp_path / "pmap.npz"
-    cache = os.path.join(REPO, ".jax_cache")
     # Two fake CPU devices, with the suite's XLA_FLAGS (LLVM optimisation off halves the compile).
     proc = run_python(
-        ["-c", PMAP_SCRIPT, str(out), cache], 500, devices=2, env={"JAX_PLATFORMS": "cpu"}
+        ["-c", PMAP_SCRIPT, str(out), jax_cache_dir], 500, devices=2, env={"JAX_PLATFORMS": "cpu"}
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     result = np.load(out)

@@ -5,6 +5,7 @@ drives the real host loop (`experiments.train.train`) with a stub Run whose epoc
 so it checks the stop, the message and the checkpoints without compiling an agent.
 """
 
+import dataclasses
 import os
 import time
 
@@ -207,6 +208,13 @@ def test_lookahead_overrides_fill_in_from_the_agent():
     )
     late = cfg.late_lookahead_config()
     assert (late.horizon, late.threshold) == (cfg.agent.lookahead.horizon, 2.0)
+    # A per-step threshold keeps its strictness per predicted step when a stage changes H.
+    cfg = config_lib.compose(base + ["agent.lookahead.per_step=true", "eval_lookahead.horizon=32"])
+    trained, evaluated = cfg.agent.lookahead, cfg.eval_lookahead_config()
+    assert evaluated.per_step and evaluated.threshold == trained.threshold
+    assert evaluated.bound == pytest.approx(trained.bound * 33 / (trained.horizon + 1))
+    with pytest.raises(ValueError, match="per_step must be true or false"):
+        dataclasses.replace(trained, per_step="yes")
 
 
 class _ScheduleRun(_StubRun):
