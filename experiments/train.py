@@ -253,6 +253,10 @@ def train(cfg: config_lib.RunConfig) -> dict:
         f"({jax.devices()[0].device_kind}), {spec.env_steps_per_epoch} env steps per epoch, "
         f"{spec.describe()}"
     )
+    if cfg.policy == "shield":
+        eval_look = cfg.eval_lookahead_config()
+        differs = "" if eval_look == cfg.agent.lookahead else f" (eval: {eval_look.describe()})"
+        logger.message(f"shield: looks ahead {cfg.agent.lookahead.describe()}{differs}")
     wall = float(meta["wall_seconds"])
     # Wall clock of the training loop, evals and checkpoints included (`wall` counts epochs
     # only); over all invocations of a resumed run (checkpoints saved before it: epochs only).

@@ -36,6 +36,7 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     run_dir, result = cli_run
     assert "done: 2048 env steps" in result.stdout
     assert "on 2 device(s)" in result.stderr
+    assert "shield: looks ahead 3 steps, threshold 1" in result.stderr
     records = _records(run_dir)
     train = [r for r in records if "train/updates" in r]
     assert [r["step"] for r in train] == [512, 1024, 1536, 2048]
