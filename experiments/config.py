@@ -81,7 +81,8 @@ class EvalLookaheadConfig:
     """The shield of the evaluation (deployment) episodes, where it differs from training's.
 
     0 / null keep `agent.lookahead`'s value. The threshold bounds a sum over the horizon, so a
-    longer horizon at the same threshold is also a stricter shield.
+    longer horizon at the same threshold is also a stricter shield, unless
+    `agent.lookahead.per_step` states it per predicted step.
     """
 
     horizon: int = 0  # agent steps imagined ahead at evaluation (0: agent.lookahead.horizon)
