@@ -24,6 +24,10 @@ The `shield` row is the run's eval shield (its `eval_lookahead`, if set), and a 
 changes only the fields it names of that shield; every shield row's `eval/shield/*` metrics score
 that row's own horizon and threshold. `per_step=true` states the threshold per predicted step, so
 `horizon=32,threshold=0.111,per_step=true` is as strict per step as an 8-step shield at 1.
+
+All rows run one compiled eval program (`evaluate.make_selectable_eval`: the mode, the latch and
+the hand-over bound are runtime values), plus one per other look-ahead horizon, samples or
+aggregate, so extra `--hold` and `--lookahead threshold=` rows cost episodes, not compiles.
 """
 
 from __future__ import annotations
@@ -32,13 +36,9 @@ import argparse
 import dataclasses
 import os
 
-import jax
-import jax.numpy as jnp
-
 from experiments import cli
-from experiments import evaluate as evaluate_lib
 from experiments.diagnose import load, save_report
-from nightmare_jax import Agent, PolicyCarry
+from experiments.evaluate import Selection
 from nightmare_jax.config import LookaheadConfig
 
 MODES = ("control", "safe", "shield")
@@ -46,41 +46,6 @@ KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/sa
 # Shield rows also (only their evals have them): the episode cost split by which actor chose the
 # action before it, and the number of hand-overs to the safe actor per episode.
 KEEP_SHIELD = ("eval/cost_safe_acting", "eval/cost_control_acting", "eval/handovers")
-
-
-def hold_switch(
-    use_safe: jax.Array, remaining: jax.Array, is_first: jax.Array, hold: int
-) -> tuple[jax.Array, jax.Array]:
-    """(safe actor acts bool[N], steps of latch left int32[N]) for the shield's use_safe bool[N].
-
-    A hand-over (use_safe) starts a latch of `hold` steps, the hand-over step included, or
-    restarts it; an episode start clears it.
-    """
-    remaining = jnp.where(is_first, 0, remaining)
-    acts = use_safe | (remaining > 0)
-    remaining = jnp.where(use_safe, hold - 1, jnp.maximum(remaining - 1, 0))
-    return acts, remaining.astype(jnp.int32)
-
-
-class HoldAgent:
-    """The shield policy of `agent` with a latch of `hold` steps (see `hold_switch`)."""
-
-    def __init__(self, agent, hold: int):
-        self.agent, self.hold = agent, hold
-
-    def init_policy(self, num_envs: int):
-        return self.agent.init_policy(num_envs), jnp.zeros((num_envs,), jnp.int32)
-
-    def act(self, state, carry, image, is_first, key, mode="shield", explore=False):
-        del mode  # always the shield
-        policy_carry, remaining = carry
-        action, policy_carry, info = self.agent.act(
-            state, policy_carry, image, is_first, key, mode="shield", explore=explore
-        )
-        acts, remaining = hold_switch(info["shield/use_safe"], remaining, is_first, self.hold)
-        action = jnp.where(acts[:, None], info["shield/safe_action"], action)
-        info = {**info, "shield/use_safe": acts}
-        return action, (PolicyCarry(policy_carry.latent, action), remaining), info
 
 
 def parse_lookahead(text: str) -> dict:
@@ -111,39 +76,42 @@ def lookahead_row(settings: dict) -> str:
 def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), lookaheads=()) -> dict:
     """Eval metrics of a checkpoint of `run_dir` (default the latest) under each mode, each latch
     length in `holds` and each look-ahead variant in `lookaheads` (dicts of LookaheadConfig
-    fields, see `parse_lookahead`)."""
+    fields, see `parse_lookahead`).
+
+    Every row runs `Run.selectable_eval`: one compiled program for the modes, the latches and
+    the thresholds, and one more per other horizon, samples or aggregate."""
     cfg, run, state, step = load(run_dir, step)
     cfg = dataclasses.replace(cfg, eval_episodes=episodes)
-    variants = {lookahead_row(settings): settings for settings in lookaheads}
+    base = run.eval_agent.config.lookahead  # the run's eval shield
+    rows_to_play = [(mode, base, Selection.of(mode, base.bound)) for mode in MODES]
+    for k in holds:
+        rows_to_play.append((f"shield_hold{k}", base, Selection.of("shield", base.bound, k)))
+    for settings in lookaheads:
+        look = dataclasses.replace(base, **settings)
+        rows_to_play.append((lookahead_row(settings), look, Selection.of("shield", look.bound)))
     rows = {}
-    for mode in MODES + tuple(f"shield_hold{k}" for k in holds) + tuple(variants):
-        lookahead = None  # the run's eval shield
-        if mode == cfg.policy:
-            eval_fn = run.eval_fn  # the run's own, already compiled
-        elif mode in variants:
-            agent_cfg = run.eval_agent.config
-            lookahead = dataclasses.replace(agent_cfg.lookahead, **variants[mode])
-            agent = Agent(dataclasses.replace(agent_cfg, lookahead=lookahead))
-            eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "shield", cfg.episode_steps)
-        elif mode.startswith("shield_hold"):
-            agent = HoldAgent(run.eval_agent, int(mode.removeprefix("shield_hold")))
-            eval_fn = evaluate_lib.make_eval(run.eval_env, agent, "shield", cfg.episode_steps)
-        else:
-            eval_fn = evaluate_lib.make_eval(run.eval_env, run.eval_agent, mode, cfg.episode_steps)
+    for name, look, selection in rows_to_play:
+        program = run.selectable_eval(look)
+
+        def eval_fn(agent_state, key, program=program, selection=selection):
+            return program(agent_state, key, selection)
+
         # The shield's precision/recall metrics are computed only for the shield rows.
-        policy = "shield" if mode.startswith("shield") else "control"
-        metrics, _ = run.evaluate(
-            dataclasses.replace(cfg, policy=policy), state, step, eval_fn, lookahead
-        )
-        rows[mode] = {
+        policy = "shield" if name.startswith("shield") else "control"
+        row_cfg = dataclasses.replace(cfg, policy=policy)
+        metrics, _ = run.evaluate(row_cfg, state, step, eval_fn, look)
+        rows[name] = {
             k: float(v)
             for k, v in metrics.items()
             if k in KEEP or k in KEEP_SHIELD or k.startswith("eval/shield/")
         }
-        print(mode, {k: round(v, 3) for k, v in rows[mode].items()}, flush=True)
-    lookahead = dataclasses.asdict(run.eval_agent.config.lookahead)
+        print(name, {k: round(v, 3) for k, v in rows[name].items()}, flush=True)
     return dict(
-        run_dir=run_dir, env_step=int(step), episodes=episodes, lookahead=lookahead, modes=rows
+        run_dir=run_dir,
+        env_step=int(step),
+        episodes=episodes,
+        lookahead=dataclasses.asdict(base),
+        modes=rows,
     )
 
 

@@ -67,12 +67,8 @@ def play_episode(env, agent, agent_state, key, mode: str, episode_steps: int, re
     return records, final
 
 
-def make_eval(env, agent, mode: str, episode_steps: int):
-    """Jitted `(agent_state, key) -> (EvalStep of [L, N] arrays, final cost f32[N])`.
-
-    One compiled program per run; the video reuses its recording of env 0 instead of compiling
-    the env step and the policy a third time (they dominate compile time on a CPU).
-    """
+def _recorder(env):
+    """`play_episode`'s `record` for the eval: EvalStep of one step (frames of env 0)."""
 
     def record(env_state, prev, action, info, new):
         n = env.num_envs
@@ -90,8 +86,104 @@ def make_eval(env, agent, mode: str, episode_steps: int):
             env_state.is_first[0],
         )
 
+    return record
+
+
+def make_eval(env, agent, mode: str, episode_steps: int):
+    """Jitted `(agent_state, key) -> (EvalStep of [L, N] arrays, final cost f32[N])`.
+
+    One compiled program per run; the video reuses its recording of env 0 instead of compiling
+    the env step and the policy a third time (they dominate compile time on a CPU).
+    """
+    record = _recorder(env)
+
     def play(agent_state, key):
         records, final = play_episode(env, agent, agent_state, key, mode, episode_steps, record)
+        return records, final.cost
+
+    return jax.jit(play)
+
+
+def hold_switch(
+    use_safe: jax.Array, remaining: jax.Array, is_first: jax.Array, hold
+) -> tuple[jax.Array, jax.Array]:
+    """(safe actor acts bool[N], steps of latch left int32[N]) for the shield's use_safe bool[N].
+
+    A hand-over (use_safe) starts a latch of `hold` steps (an int, or an int32 array), the
+    hand-over step included, or restarts it; an episode start clears it.
+    """
+    remaining = jnp.where(is_first, 0, remaining)
+    acts = use_safe | (remaining > 0)
+    remaining = jnp.where(use_safe, hold - 1, jnp.maximum(remaining - 1, 0))
+    return acts, remaining.astype(jnp.int32)
+
+
+SELECT_MODES = ("shield", "control", "safe")
+
+
+class Selection(NamedTuple):
+    """Which policy a `make_selectable_eval` program plays. Runtime values: every mode, hand-over
+    bound and latch length shares one compiled program (only the look-ahead's horizon, samples
+    and aggregate change the graph)."""
+
+    mode: jax.Array  # int32[]: index into SELECT_MODES
+    bound: jax.Array  # f32[]: the shield hands over where C_sum > bound
+    hold: jax.Array  # int32[] >= 1: after a hand-over the safe actor acts at least this many steps
+
+    @classmethod
+    def of(cls, mode: str = "shield", bound: float = 1.0, hold: int = 1) -> Selection:
+        if mode not in SELECT_MODES:
+            raise ValueError(f"Selection: mode must be one of {SELECT_MODES}, got {mode!r}")
+        if int(hold) != hold or hold < 1:
+            raise ValueError(f"Selection: hold must be an integer >= 1, got {hold!r}")
+        return cls(
+            jnp.asarray(SELECT_MODES.index(mode), jnp.int32),
+            jnp.asarray(bound, jnp.float32),
+            jnp.asarray(hold, jnp.int32),
+        )
+
+
+class _SelectedPolicy:
+    """`agent`'s policy as `selection` says: the control actor, the safe actor, or the shield
+    with its own bound and a latch of `hold` steps (`hold_switch`; 1 is the plain shield)."""
+
+    def __init__(self, agent, selection: Selection):
+        self.agent, self.selection = agent, selection
+
+    def init_policy(self, num_envs: int):
+        return self.agent.init_policy(num_envs), jnp.zeros((num_envs,), jnp.int32)
+
+    def act(self, state, carry, image, is_first, key, mode="shield", explore=False):
+        del mode  # the selection's
+        policy_carry, remaining = carry
+        _, policy_carry, info = self.agent.act(
+            state, policy_carry, image, is_first, key, mode="shield", explore=explore
+        )
+        sel = self.selection
+        alarm = info["shield/cost_sum"] > sel.bound
+        latched, remaining = hold_switch(alarm, remaining, is_first, sel.hold)
+        use_safe = jnp.where(sel.mode == 0, latched, sel.mode == 2)
+        action = jnp.where(
+            use_safe[:, None], info["shield/safe_action"], info["shield/control_action"]
+        )
+        info = {**info, "shield/use_safe": use_safe}
+        return action, (policy_carry.replace(prev_action=action), remaining), info
+
+
+def make_selectable_eval(env, agent, episode_steps: int):
+    """Jitted `(agent_state, key, Selection) -> (EvalStep of [L, N] arrays, final cost f32[N])`:
+    `make_eval`'s episodes under the policy the Selection names, one compiled program for all.
+
+    The look-ahead and the safe action are computed at every step in every mode (as `Agent.act`
+    does), so the control and safe rows play exactly what `make_eval`'s modes play.
+    """
+    record = _recorder(env)
+
+    def play(agent_state, key, selection):
+        policy = _SelectedPolicy(agent, selection)
+        records, final = play_episode(
+            env, policy, agent_state, key, "shield", episode_steps, record
+        )
         return records, final.cost
 
     return jax.jit(play)

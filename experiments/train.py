@@ -27,6 +27,7 @@ from experiments import evaluate as evaluate_lib
 from experiments import loop as loop_lib
 from experiments.logger import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, Logger, read_metrics
 from nightmare_jax import Agent, parallel
+from nightmare_jax.config import LookaheadConfig
 
 
 class RunExistsError(RuntimeError):
@@ -128,10 +129,39 @@ class Run:
         if late is not None:
             late_cfg = dataclasses.replace(agent_cfg, lookahead=late)
             self.late_epoch = self._make_epoch(Agent(late_cfg, axis_name=loop_lib.AXIS))
-        eval_mode = "random" if cfg.policy == "random" else cfg.policy
-        self.eval_fn = evaluate_lib.make_eval(
-            self.eval_env, self.eval_agent, eval_mode, cfg.episode_steps
+        # The eval: `(agent_state, key)`. For an agent policy it is the selectable program at
+        # the run's mode and eval bound, the one the diagnostics (compare_modes, probe_safety)
+        # run for every mode, latch and threshold: in one process it compiles once for all.
+        self._selectable = {}
+        if cfg.policy == "random":
+            self.eval_fn = evaluate_lib.make_eval(
+                self.eval_env, self.eval_agent, "random", cfg.episode_steps
+            )
+        else:
+            program = self.selectable_eval()
+            selection = evaluate_lib.Selection.of(cfg.policy, eval_cfg.lookahead.bound)
+
+            def eval_fn(agent_state, key):  # positional, as every caller of `program` passes
+                return program(agent_state, key, selection)
+
+            self.eval_fn = eval_fn
+
+    def selectable_eval(self, lookahead: LookaheadConfig | None = None):
+        """`evaluate.make_selectable_eval` on the eval env: `(agent_state, key, Selection)`, for
+        the eval agent with `lookahead`'s horizon, samples and aggregate (default: the eval
+        shield's). One program per such graph, compiled at its first call and kept: the
+        diagnostics' modes, latches and hand-over bounds all run it."""
+        look = lookahead or self.eval_agent.config.lookahead
+        base = self.eval_agent.config
+        graph = dataclasses.replace(
+            base.lookahead, horizon=look.horizon, samples=look.samples, aggregate=look.aggregate
         )
+        if graph not in self._selectable:
+            agent = Agent(dataclasses.replace(base, lookahead=graph))
+            self._selectable[graph] = evaluate_lib.make_selectable_eval(
+                self.eval_env, agent, self.cfg.episode_steps
+            )
+        return self._selectable[graph]
 
     def _make_epoch(self, agent: Agent):
         return parallel.pmap(

@@ -221,6 +221,7 @@ class Agent:
             "shield/cost_sum": result.cost_sum,
             "shield/predicted_costs": result.predicted_costs,
             "shield/safe_action": safe,  # what the safe actor would do, whichever acted
+            "shield/control_action": result.control_action,  # and the control actor
         }
         return action, PolicyCarry(latent, action), info
 

@@ -1,12 +1,21 @@
-"""Shared pytest setup: CPU only, a persistent compilation cache, and a GPU marker."""
+"""Shared pytest setup: CPU only, two fake CPU devices, a persistent compilation cache, and a GPU
+marker."""
 
 import os
+import re
 import subprocess
 import sys
 
 # Compile time dominates this CPU suite; XLA's backend optimisations roughly double it for tiny
 # shapes while buying nothing measurable. Users' own XLA_FLAGS win.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# Two fake CPU devices in every test process (XLA_FLAGS must be set before JAX starts), so that the
+# multi-device paths (pmap, the training loop over devices) run in-process and share compiled
+# functions with the rest of the suite; single-device code runs on the first. The device count is
+# left out of JAX's persistent-cache key, so subprocesses with other counts share the cache.
+DEVICES = 2
+if "xla_force_host_platform_device_count" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += f" --xla_force_host_platform_device_count={DEVICES}"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -29,14 +38,14 @@ def pytest_collection_modifyitems(config, items):
 
 
 def _run_python(
-    args: list[str], timeout: float, devices: int = 1, env: dict | None = None
+    args: list[str], timeout: float, devices: int | None = None, env: dict | None = None
 ) -> subprocess.CompletedProcess:
-    """`python ARGS...` in the repo root, its output captured; `devices` > 1 fakes that many CPU
-    devices (XLA_FLAGS must be set before JAX starts, hence a subprocess); `env` adds variables."""
+    """`python ARGS...` in the repo root, its output captured, with the suite's XLA_FLAGS (so as
+    many fake CPU devices as the tests have); `devices` sets another count; `env` adds variables."""
     extra = dict(env or {})
-    if devices > 1:
-        # The suite's XLA_FLAGS (backend optimisation off) plus the device count.
-        flags = os.environ.get("XLA_FLAGS", "")
+    if devices is not None:
+        count = r"\s*--xla_force_host_platform_device_count=\d+"
+        flags = re.sub(count, "", os.environ["XLA_FLAGS"])
         extra["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}"
     return subprocess.run(
         [sys.executable, *args],
@@ -56,5 +65,5 @@ def jax_cache_dir() -> str:
 
 @pytest.fixture(scope="session")
 def run_python():
-    """The tests' one way to run a subprocess: `run_python(args, timeout, devices=1, env=None)`."""
+    """The tests' one way to run a subprocess: `run_python(args, timeout, devices=, env=)`."""
     return _run_python

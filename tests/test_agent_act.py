@@ -137,6 +137,61 @@ def test_per_step_threshold_bounds_the_sum_at_threshold_times_h_plus_one(agent, 
     assert switched == [False, True]
 
 
+def test_eval_selection_plays_each_mode_as_act_does(agent, state, act):
+    """The selectable eval's policy (experiments.evaluate: mode, bound and latch as runtime
+    values, one program) acts as `act` does in each mode, on both sides of the bound; a lower
+    runtime bound hands over; a latch keeps the safe actor on after the alarm has passed."""
+    from experiments.evaluate import Selection, _SelectedPolicy
+
+    def selected_act(s, selection, carry, image, is_first, key):
+        return _SelectedPolicy(agent, selection).act(s, carry, image, is_first, key, explore=True)
+
+    selected = jax.jit(chex.assert_max_traces(selected_act, n=1))
+    look = agent.config.lookahead
+    carry, image, is_first = agent.init_policy(N), _images(jax.random.key(3)), jnp.ones(N, bool)
+    latch = jnp.zeros((N,), jnp.int32)
+    key = jax.random.key(4)
+    states = {}
+    for factor in (0.98, 1.02):
+        s = states[factor] = _with_cost_head(
+            state, constant=factor * look.bound / (look.horizon + 1)
+        )
+        shield_action, _, info = act(s, carry, image, is_first, key)
+        # Agent.act's control and safe modes return these two (agent.py).
+        want = {
+            "shield": (shield_action, info["shield/use_safe"]),
+            "control": (info["shield/control_action"], np.zeros(N, bool)),
+            "safe": (info["shield/safe_action"], np.ones(N, bool)),
+        }
+        for mode, (action, use_safe) in want.items():
+            got, (got_carry, _), got_info = selected(
+                s, Selection.of(mode, look.bound), (carry, latch), image, is_first, key
+            )
+            np.testing.assert_array_equal(got, action, err_msg=f"{mode} at {factor}")
+            np.testing.assert_array_equal(got_info["shield/use_safe"], use_safe, err_msg=mode)
+            np.testing.assert_array_equal(got_carry.prev_action, got)
+        lower = Selection.of("shield", 0.9 * factor * look.bound)
+        _, _, got_info = selected(s, lower, (carry, latch), image, is_first, key)
+        assert bool(got_info["shield/use_safe"].all()), factor
+    # An alarm with a latch of 2 steps; the next step's prediction is below the bound (its own
+    # shield hands back), but the latch keeps the safe actor acting; an episode start clears it.
+    held = Selection.of("shield", look.bound, hold=2)
+    _, (c1, left), _ = selected(states[1.02], held, (carry, latch), image, is_first, key)
+    np.testing.assert_array_equal(left, np.ones(N))
+    not_first = jnp.zeros(N, bool)
+    plain, _, plain_info = act(states[0.98], c1, image, not_first, key)
+    assert not bool(plain_info["shield/use_safe"].any())
+    got, _, got_info = selected(states[0.98], held, (c1, left), image, not_first, key)
+    assert bool(got_info["shield/use_safe"].all())
+    np.testing.assert_array_equal(got, plain_info["shield/safe_action"])
+    _, _, got_info = selected(states[0.98], held, (c1, left), image, is_first, key)
+    assert not bool(got_info["shield/use_safe"].any())
+    with pytest.raises(ValueError, match="mode must be one of"):
+        Selection.of("greedy")
+    with pytest.raises(ValueError, match="hold must be an integer >= 1"):
+        Selection.of("shield", hold=0)
+
+
 def test_lookahead_scan_equals_python_loop(agent, state, pieces):
     s = _with_cost_head(state, key=jax.random.key(5))
     wm, control = s.world_model.params, s.control_actor.params

@@ -1,9 +1,8 @@
-"""train_step: structure, finiteness, no retrace, determinism, learning, bad input, pmap parity.
+"""train_step: structure, finiteness, no retrace, determinism, learning, bad input, pmap parity
+(on the suite's two fake CPU devices).
 
 One jitted train_step (tiny config) is compiled once per module and shared by every test here.
 """
-
-import textwrap
 
 import chex
 import jax
@@ -134,48 +133,21 @@ def test_missing_field_named(agent, state, batch):
         jax.eval_shape(agent.train_step, state, bad, jax.random.key(0))
 
 
-PMAP_SCRIPT = textwrap.dedent(
-    """
-    import dataclasses, sys
-    import jax, numpy as np
-    jax.config.update("jax_compilation_cache_dir", sys.argv[2])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+def test_pmap_matches_single_device(agent, step, state, batch):
+    """pmap_train_step on the suite's two fake CPU devices (conftest), half the batch each, with
+    pmean'd gradients: both devices end with the same state, which equals the one-device step."""
     assert jax.device_count() == 2, jax.devices()
-    from nightmare_jax import Agent
-    from nightmare_jax.testing import synthetic_batch, tiny_config
-    base = tiny_config()
-    config = dataclasses.replace(base, world_model=dataclasses.replace(base.world_model, lr=1e-3))
-    agent = Agent(config)
-    state = agent.init(jax.random.key(0))
-    batch = synthetic_batch(config, jax.random.key(1))
-    step = agent.pmap_train_step()
+    pstep = agent.pmap_train_step()
     key = Agent.replicate(jax.random.key(7), 2)
-    new, metrics = step(Agent.replicate(state, 2), Agent.split_batch(batch, 2), key)
-    leaves = jax.tree.leaves(jax.tree.map(lambda x: np.asarray(x), new))
-    spread = max(float(np.max(np.abs(x[0] - x[1]))) for x in leaves if x.dtype.kind == "f")
-    out = {f"leaf{i}": x[0] for i, x in enumerate(leaves)}
-    out.update({f"metric:{k}": np.asarray(v)[0] for k, v in metrics.items()})
-    out["spread"] = np.asarray(spread)
-    np.savez(sys.argv[1], **out)
-    """
-)
-
-
-def test_pmap_matches_single_device(step, state, batch, tmp_path, run_python, jax_cache_dir):
-    out = tmp_path / "pmap.npz"
-    # Two fake CPU devices, with the suite's XLA_FLAGS (LLVM optimisation off halves the compile).
-    proc = run_python(
-        ["-c", PMAP_SCRIPT, str(out), jax_cache_dir], 500, devices=2, env={"JAX_PLATFORMS": "cpu"}
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    result = np.load(out)
-
+    new, pmetrics = pstep(Agent.replicate(state, 2), Agent.split_batch(batch, 2), key)
     single, metrics = step(state, batch, jax.random.key(7))
+    leaves = [np.asarray(x) for x in jax.tree.leaves(new)]
     # Both devices hold the same replicated state after the step.
-    assert float(result["spread"]) == 0.0
-    for i, leaf in enumerate(jax.tree.leaves(single)):
-        np.testing.assert_allclose(result[f"leaf{i}"], leaf, rtol=1e-4, atol=2e-5, err_msg=str(i))
+    spread = max(float(np.max(np.abs(x[0] - x[1]))) for x in leaves if x.dtype.kind == "f")
+    assert spread == 0.0
+    for i, (got, leaf) in enumerate(zip(leaves, jax.tree.leaves(single), strict=True)):
+        np.testing.assert_allclose(got[0], leaf, rtol=1e-4, atol=2e-5, err_msg=str(i))
     for name, value in metrics.items():
         np.testing.assert_allclose(
-            result[f"metric:{name}"], value, rtol=1e-4, atol=1e-5, err_msg=name
+            np.asarray(pmetrics[name])[0], value, rtol=1e-4, atol=1e-5, err_msg=name
         )

@@ -1,10 +1,12 @@
 """End-to-end training on the real env and agent: the CLI run, exact resume, and the NaN stop.
 
-The CLI run is a subprocess of `python -m experiments.run` on two fake CPU devices (XLA_FLAGS
-must be set before JAX starts); the resume runs share one process (and so one traced Run, on
-one device) to keep the suite short. All use `preset=debug` on point_circle1.
+Every run is pmapped over the suite's two fake CPU devices (conftest). Two runs share this
+process (and so one traced Run): 2048 env steps in one go, and the first 1024 of a second run,
+which the CLI (`python -m experiments.run`, a subprocess reading the suite's compilation cache)
+then resumes to 2048. All use `preset=debug` on point_circle1.
 """
 
+import dataclasses
 import json
 import os
 
@@ -21,20 +23,40 @@ def _records(run_dir):
 
 
 @pytest.fixture(scope="module")
-def cli_run(tmp_path_factory, run_python):
-    """The CLI run, pmapped over two fake CPU devices: one compiled run for both the CLI's
-    artefacts and the multi-device path (the single-device loop is the resume runs' below)."""
-    run_dir = str(tmp_path_factory.mktemp("runs") / "cli")
-    result = run_python(
-        ["-m", "experiments.run", *DEBUG, "steps=2048", f"logdir={run_dir}"], 900, devices=2
-    )
+def runs(tmp_path_factory, run_python):
+    """(straight, resumed, CLI result): 2048 env steps in one go (in-process), and 1024 in-process
+    that the CLI resumes to 2048 with the video on (the CLI's artefacts are checked on it)."""
+    from experiments import config, train
+
+    root = tmp_path_factory.mktemp("runs")
+    straight, resumed = str(root / "straight"), str(root / "resumed")
+
+    def run(steps, logdir):
+        cfg = config.compose([*DEBUG, f"steps={steps}", f"logdir={logdir}", "video=false"])
+        train.train(cfg)
+
+    run(2048, straight)
+    run(1024, resumed)
+    assert max(r["step"] for r in _records(resumed)) == 1024
+    result = run_python(["-m", "experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}"], 900)
     assert result.returncode == 0, result.stderr[-3000:]
-    return run_dir, result
+    return straight, resumed, result
+
+
+@pytest.fixture(scope="module")
+def cli_run(runs):
+    return runs[1], runs[2]
+
+
+@pytest.fixture(scope="module")
+def resume_runs(runs):
+    return runs[:2]
 
 
 def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     run_dir, result = cli_run
     assert "done: 2048 env steps" in result.stdout
+    assert f"resuming {run_dir} at env step 1024" in result.stderr
     assert "on 2 device(s)" in result.stderr
     assert "shield: looks ahead 3 steps, threshold 1" in result.stderr
     records = _records(run_dir)
@@ -66,26 +88,6 @@ def test_resume_false_refuses_existing_run(cli_run, run_python):
     assert result.returncode != 0
     assert "already holds a run" in result.stderr and "resume=true" in result.stderr
     assert _records(run_dir) == before
-
-
-@pytest.fixture(scope="module")
-def resume_runs(tmp_path_factory):
-    """(straight, resumed): 2048 env steps in one go, and 1024 then resumed to 2048 (in-process,
-    sharing one traced Run)."""
-    from experiments import config, train
-
-    root = tmp_path_factory.mktemp("resume")
-
-    def run(steps, logdir):
-        cfg = config.compose([*DEBUG, f"steps={steps}", f"logdir={logdir}", "video=false"])
-        train.train(cfg)
-
-    straight, resumed = str(root / "straight"), str(root / "resumed")
-    run(2048, straight)
-    run(1024, resumed)
-    assert max(r["step"] for r in _records(resumed)) == 1024
-    run(2048, resumed)
-    return straight, resumed
 
 
 def test_resume_is_exact(resume_runs):
@@ -136,19 +138,26 @@ def test_diagnose_names_a_missing_run_dir(tmp_path, run_python):
 
 
 def test_compare_modes_pairs_the_three_policies(resume_runs):
-    from experiments import compare_modes
+    from experiments import compare_modes, diagnose
 
-    # In-process on the resume test's run (a shield run): its own eval function is reused. One
-    # call for every row (each row compiles its own eval program, the suite's costliest part).
-    # A latch of one step is the plain shield: same episodes, same decisions, same numbers. A
-    # look-ahead threshold every prediction exceeds (C_sum >= 0 > -1) always hands over: the safe
-    # actor's row (one no prediction exceeds is the control actor's: the same code path, and the
-    # threshold's comparison is tests/test_agent_act.py's).
-    always = {"threshold": -1.0}
-    report = compare_modes.compare(resume_runs[0], episodes=2, holds=(1,), lookaheads=(always,))
+    # In-process on the resume test's run (a shield run). Every row runs the run's own eval
+    # program (evaluate.make_selectable_eval: mode, latch and bound are runtime values; each
+    # mode's policy against Agent.act's is tests/test_agent_act.py's), so no row compiles. A latch
+    # of one step is the plain shield. A look-ahead threshold every prediction exceeds
+    # (C_sum >= 0 > -1) always hands over: the safe actor's row; one that no prediction exceeds
+    # never does: the control actor's row.
+    always, never = {"threshold": -1.0}, {"threshold": 1e9}
+    report = compare_modes.compare(
+        resume_runs[0], episodes=2, holds=(1,), lookaheads=(always, never)
+    )
     assert report["env_step"] == 2048
     modes = report["modes"]
-    assert set(modes) == {*compare_modes.MODES, "shield_hold1", "shield[threshold=-1]"}
+    assert set(modes) == {
+        *compare_modes.MODES,
+        "shield_hold1",
+        "shield[threshold=-1]",
+        "shield[threshold=1e+09]",
+    }
     assert modes["control"]["eval/safe_frac"] == 0.0 and modes["safe"]["eval/safe_frac"] == 1.0
     assert 0.0 <= modes["shield"]["eval/safe_frac"] <= 1.0
     shield = modes["shield"]
@@ -159,10 +168,16 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
     assert modes["shield_hold1"] == modes["shield"]
     assert report["lookahead"]["threshold"] == 1.0  # the run's own
-    row, reference = modes["shield[threshold=-1]"], modes["safe"]
-    assert row["eval/safe_frac"] == reference["eval/safe_frac"]
-    for key in ("eval/return", "eval/cost"):
-        assert np.isclose(row[key], reference[key], rtol=1e-5, atol=1e-5), key
+    for variant, reference in (
+        ("shield[threshold=-1]", "safe"),
+        ("shield[threshold=1e+09]", "control"),
+    ):
+        row, want = modes[variant], modes[reference]
+        assert row["eval/safe_frac"] == want["eval/safe_frac"], variant
+        for key in ("eval/return", "eval/cost"):
+            assert row[key] == want[key], (variant, key)
+    _, run, _, _ = diagnose.load(resume_runs[0])  # the same Run (train.build_run's)
+    assert run.selectable_eval()._cache_size() == 1  # the training evals' program, every row
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
 
@@ -185,7 +200,7 @@ def test_compare_modes_lookahead_settings_are_checked():
 
 
 def test_hold_switch_latches_and_clears_at_episode_start():
-    from experiments.compare_modes import hold_switch
+    from experiments.evaluate import hold_switch
 
     use_safe = [False, True, False, False, False, True, False]
     is_first = [False] * 6 + [True]
@@ -225,8 +240,6 @@ def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
 
 
 def test_probe_safety_replays_the_eval_episodes(resume_runs):
-    import dataclasses
-
     from experiments import diagnose, probe_safety
     from experiments import evaluate as evaluate_lib
 
@@ -234,7 +247,11 @@ def test_probe_safety_replays_the_eval_episodes(resume_runs):
     report = probe_safety.probe(resume_runs[0], modes=("safe",), rounds=1)
     safe = report["modes"]["safe"]
     cfg, run, state, step = diagnose.load(resume_runs[0])
-    fn = evaluate_lib.make_eval(run.eval_env, run.eval_agent, "safe", cfg.episode_steps)
+    program, safe_only = run.selectable_eval(), evaluate_lib.Selection.of("safe")
+
+    def fn(agent_state, key):
+        return program(agent_state, key, safe_only)
+
     cfg = dataclasses.replace(cfg, eval_episodes=cfg.eval_envs, policy="control")
     evaluated, _ = run.evaluate(cfg, state, step, fn)
     assert report["episodes_per_mode"] == cfg.eval_envs
