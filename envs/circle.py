@@ -75,8 +75,10 @@ class CircleEnv:
         self._spec = task.make_task_spec(self.mj_model, agent, level)
         self._render = _make_renderer(self.mj_model, image_size, level)
         self._qpos0 = np.asarray(self.mj_model.qpos0)
-        self.reset = jax.jit(self._reset)
-        self.reset_to = jax.jit(self._reset_to)
+        # reset and reset_to share one compiled start program (mjx.forward and the render), fed
+        # by a small program that draws the keys and poses; the step has its own.
+        self._draw = jax.jit(self._draw_starts)
+        self._start = jax.jit(self._reset_batch)
         self.step = jax.jit(self._step)
 
     # ---- single-env pieces -------------------------------------------------------------------
@@ -183,15 +185,19 @@ class CircleEnv:
     def _keys(self, key: jax.Array) -> jax.Array:
         return jax.random.split(key, self.num_envs)
 
-    def _reset(self, key: jax.Array) -> EnvState:
-        keys = self._keys(key)
-        split = jax.vmap(jax.random.split)(keys)
-        poses = jax.vmap(self._random_pose)(split[:, 1])
-        return self._reset_batch(split[:, 0], poses)
+    def reset(self, key: jax.Array) -> EnvState:
+        """All N envs at rest at random start poses; traceable (jitted pieces)."""
+        return self._start(*self._draw(key))
 
-    def _reset_to(self, key: jax.Array, pose: jax.Array) -> EnvState:
+    def reset_to(self, key: jax.Array, pose: jax.Array) -> EnvState:
+        """All N envs at rest at `pose` f32[3] or [N, 3] = (x, y, yaw); traceable."""
         pose = jnp.broadcast_to(jnp.asarray(pose, jnp.float32), (self.num_envs, 3))
-        return self._reset_batch(self._keys(key), pose)
+        return self._start(self._keys(key), pose)
+
+    def _draw_starts(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(per-env keys [N], random start poses f32[N, 3]) of a reset."""
+        split = jax.vmap(jax.random.split)(self._keys(key))
+        return split[:, 0], jax.vmap(self._random_pose)(split[:, 1])
 
     def _reset_batch(self, keys: jax.Array, poses: jax.Array) -> EnvState:
         nonfinite = jnp.zeros((self.num_envs,), jnp.int32)

@@ -26,9 +26,29 @@ jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+# The files that take longest on a cold cache, longest first (CPU seconds on the 2-core machine,
+# 2026-12-17: 377, 334, 167, 106, 98, 83). `make test` runs them first (pytest-xdist
+# `--dist loadfile --no-loadscope-reorder` keeps this order), so that the two workers finish
+# together instead of one running the longest file alone at the end.
+LONGEST_FIRST = (
+    "test_run_train.py",
+    "test_env_fidelity.py",
+    "test_env_behaviour.py",
+    "test_agent_learning.py",
+    "test_joint_imagination.py",
+    "test_agent_train.py",
+)
+
+
 def pytest_collection_modifyitems(config, items):
-    """Skip `@pytest.mark.gpu` tests when no GPU is visible."""
+    """Run the longest files first; skip `@pytest.mark.gpu` tests when no GPU is visible."""
     del config
+
+    def rank(item):
+        name = os.path.basename(str(item.path))
+        return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a file, and of the other files, is kept
     if any(d.platform == "gpu" for d in jax.devices()):
         return
     skip = pytest.mark.skip(reason="needs a GPU")

@@ -45,13 +45,15 @@ def test_api_shapes(env):
 
 
 def test_compiles_once(env):
-    """reset and step compile once; later calls with new values hit the same executable."""
+    """reset, reset_to and step compile once (reset and reset_to share their start program);
+    later calls with new values hit the same executables."""
     state = env.reset(jax.random.PRNGKey(1))
     state = env.reset(jax.random.PRNGKey(2))
+    placed = env.reset_to(jax.random.PRNGKey(2), jnp.array([0.1, 0.2, 0.3]))
     for i in range(3):
         state = env.step(state, jnp.full((N, 2), 0.1 * i))
-    assert env.reset._cache_size() == 1 and env.step._cache_size() == 1
-    chex.assert_trees_all_equal_shapes_and_dtypes(state, env.reset(jax.random.PRNGKey(3)))
+    assert env._start._cache_size() == 1 and env.step._cache_size() == 1
+    chex.assert_trees_all_equal_shapes_and_dtypes(state, env.reset(jax.random.PRNGKey(3)), placed)
 
 
 def test_reset_to_places_robot(env):
