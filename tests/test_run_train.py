@@ -1,14 +1,15 @@
 """End-to-end training on the real env and agent: the CLI run, exact resume, and the NaN stop.
 
-Every run is pmapped over the suite's two fake CPU devices (conftest). Two runs share this
-process (and so one traced Run): 2048 env steps in one go, and the first 1024 of a second run,
-which the CLI (`python -m experiments.run`, a subprocess reading the suite's compilation cache)
-then resumes to 2048. All use `preset=debug` on point_circle1.
+Every run is pmapped over the suite's two fake CPU devices (conftest) and shares this process
+(and so one traced Run): 2048 env steps in one go, and the first 1024 of a second run, which the
+CLI's main (`python -m experiments.run`'s) then resumes to 2048. All use `preset=debug` on
+point_circle1.
 """
 
 import dataclasses
 import json
 import os
+import types
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,10 +24,17 @@ def _records(run_dir):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, run_python):
-    """(straight, resumed, CLI result): 2048 env steps in one go (in-process), and 1024 in-process
-    that the CLI resumes to 2048 with the video on (the CLI's artefacts are checked on it)."""
+def runs(tmp_path_factory):
+    """(straight, resumed, CLI output): 2048 env steps in one go, and 1024 that the CLI's main
+    (`python -m experiments.run`'s, in-process: Hydra's parsing, the config checks, train and
+    the final line) resumes to 2048 with the video on (the CLI's artefacts are checked on it).
+    The CLI's failures and exit codes are subprocesses (test_run_errors.py, and below)."""
+    import contextlib
+    import io
+    import sys
+
     from experiments import config, train
+    from experiments import run as run_cli
 
     root = tmp_path_factory.mktemp("runs")
     straight, resumed = str(root / "straight"), str(root / "resumed")
@@ -38,8 +46,16 @@ def runs(tmp_path_factory, run_python):
     run(2048, straight)
     run(1024, resumed)
     assert max(r["step"] for r in _records(resumed)) == 1024
-    result = run_python(["-m", "experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}"], 900)
-    assert result.returncode == 0, result.stderr[-3000:]
+    stdout, stderr = io.StringIO(), io.StringIO()
+    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}"]
+    with (
+        pytest.MonkeyPatch.context() as patch,
+        contextlib.redirect_stdout(stdout),
+        contextlib.redirect_stderr(stderr),
+    ):
+        patch.setattr(sys, "argv", argv)
+        run_cli.main()
+    result = types.SimpleNamespace(stdout=stdout.getvalue(), stderr=stderr.getvalue())
     return straight, resumed, result
 
 
