@@ -130,8 +130,8 @@ class Run:
             late_cfg = dataclasses.replace(agent_cfg, lookahead=late)
             self.late_epoch = self._make_epoch(Agent(late_cfg, axis_name=loop_lib.AXIS))
         # The eval: `(agent_state, key)`. For an agent policy it is the selectable program at
-        # the run's mode and eval bound, the one the diagnostics (compare_modes, probe_safety)
-        # run for every mode, latch and threshold: in one process it compiles once for all.
+        # the run's mode and eval bound, the one compare_modes runs for every mode, latch and
+        # threshold: in one process it compiles once for all.
         self._selectable = {}
         if cfg.policy == "random":
             self.eval_fn = evaluate_lib.make_eval(

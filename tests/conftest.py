@@ -9,6 +9,8 @@ import sys
 # Compile time dominates this CPU suite; XLA's backend optimisations roughly double it for tiny
 # shapes while buying nothing measurable. Users' own XLA_FLAGS win.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# The suite is CPU-sized (tiny shapes, fake devices); JAX_PLATFORMS=cuda runs it on a GPU anyway.
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # Two fake CPU devices in every test process (XLA_FLAGS must be set before JAX starts), so that the
 # multi-device paths (pmap, the training loop over devices) run in-process and share compiled
 # functions with the rest of the suite; single-device code runs on the first. The device count is
