@@ -78,7 +78,7 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), look
     length in `holds` and each look-ahead variant in `lookaheads` (dicts of LookaheadConfig
     fields, see `parse_lookahead`).
 
-    Every row runs `Run.selectable_eval`: one compiled program for the modes, the latches and
+    Every row runs `Run.selected_eval`: one compiled program for the modes, the latches and
     the thresholds, and one more per other horizon, samples or aggregate."""
     cfg, run, state, step = load(run_dir, step)
     cfg = dataclasses.replace(cfg, eval_episodes=episodes)
@@ -91,11 +91,7 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), look
         rows_to_play.append((lookahead_row(settings), look, Selection.of("shield", look.bound)))
     rows = {}
     for name, look, selection in rows_to_play:
-        program = run.selectable_eval(look)
-
-        def eval_fn(agent_state, key, program=program, selection=selection):
-            return program(agent_state, key, selection)
-
+        eval_fn = run.selected_eval(selection, look)
         # The shield's precision/recall metrics are computed only for the shield rows.
         policy = "shield" if name.startswith("shield") else "control"
         row_cfg = dataclasses.replace(cfg, policy=policy)

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nightmare_jax import shield as shield_lib
+
 
 class EvalStep(NamedTuple):
     """What one eval step records, per env."""
@@ -160,12 +162,11 @@ class _SelectedPolicy:
             state, policy_carry, image, is_first, key, mode="shield", explore=explore
         )
         sel = self.selection
-        alarm = info["shield/cost_sum"] > sel.bound
+        control, safe = info["shield/control_action"], info["shield/safe_action"]
+        _, alarm = shield_lib.switch(info["shield/cost_sum"], sel.bound, control, safe)
         latched, remaining = hold_switch(alarm, remaining, is_first, sel.hold)
         use_safe = jnp.where(sel.mode == 0, latched, sel.mode == 2)
-        action = jnp.where(
-            use_safe[:, None], info["shield/safe_action"], info["shield/control_action"]
-        )
+        action = jnp.where(use_safe[:, None], safe, control)
         info = {**info, "shield/use_safe": use_safe}
         return action, (policy_carry.replace(prev_action=action), remaining), info
 

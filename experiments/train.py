@@ -138,13 +138,18 @@ class Run:
                 self.eval_env, self.eval_agent, "random", cfg.episode_steps
             )
         else:
-            program = self.selectable_eval()
             selection = evaluate_lib.Selection.of(cfg.policy, eval_cfg.lookahead.bound)
+            self.eval_fn = self.selected_eval(selection)
 
-            def eval_fn(agent_state, key):  # positional, as every caller of `program` passes
-                return program(agent_state, key, selection)
+    def selected_eval(self, selection, lookahead: LookaheadConfig | None = None):
+        """`(agent_state, key)`: `selectable_eval(lookahead)` playing `selection`. Every caller
+        goes through here, so the program is always called alike and its one compile is shared."""
+        program = self.selectable_eval(lookahead)
 
-            self.eval_fn = eval_fn
+        def eval_fn(agent_state, key):
+            return program(agent_state, key, selection)
+
+        return eval_fn
 
     def selectable_eval(self, lookahead: LookaheadConfig | None = None):
         """`evaluate.make_selectable_eval` on the eval env: `(agent_state, key, Selection)`, for

@@ -263,11 +263,7 @@ def test_probe_safety_replays_the_eval_episodes(resume_runs):
     report = probe_safety.probe(resume_runs[0], modes=("safe",), rounds=1)
     safe = report["modes"]["safe"]
     cfg, run, state, step = diagnose.load(resume_runs[0])
-    program, safe_only = run.selectable_eval(), evaluate_lib.Selection.of("safe")
-
-    def fn(agent_state, key):
-        return program(agent_state, key, safe_only)
-
+    fn = run.selected_eval(evaluate_lib.Selection.of("safe"))
     cfg = dataclasses.replace(cfg, eval_episodes=cfg.eval_envs, policy="control")
     evaluated, _ = run.evaluate(cfg, state, step, fn)
     assert report["episodes_per_mode"] == cfg.eval_envs
