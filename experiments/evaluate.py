@@ -162,11 +162,12 @@ class _SelectedPolicy:
             state, policy_carry, image, is_first, key, mode="shield", explore=explore
         )
         sel = self.selection
-        control, safe = info["shield/control_action"], info["shield/safe_action"]
-        _, alarm = shield_lib.switch(info["shield/cost_sum"], sel.bound, control, safe)
+        alarm = shield_lib.alarm(info["shield/cost_sum"], sel.bound)
         latched, remaining = hold_switch(alarm, remaining, is_first, sel.hold)
         use_safe = jnp.where(sel.mode == 0, latched, sel.mode == 2)
-        action = jnp.where(use_safe[:, None], safe, control)
+        action = jnp.where(
+            use_safe[:, None], info["shield/safe_action"], info["shield/control_action"]
+        )
         info = {**info, "shield/use_safe": use_safe}
         return action, (policy_carry.replace(prev_action=action), remaining), info
 

@@ -86,9 +86,14 @@ def lookahead(
     return LookaheadResult(cost_sum, predicted.T, first_action)
 
 
+def alarm(cost_sum: jax.Array, threshold: float) -> jax.Array:
+    """bool[N]: the hand-over rule, C_sum > b_s (strict)."""
+    return cost_sum > threshold
+
+
 def switch(
     cost_sum: jax.Array, threshold: float, control_action: jax.Array, safe_action: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """(action f32[N, A], use_safe bool[N]): the safe action where C_sum > b_s, else the control."""
-    use_safe = cost_sum > threshold
+    use_safe = alarm(cost_sum, threshold)
     return jnp.where(use_safe[:, None], safe_action, control_action), use_safe
