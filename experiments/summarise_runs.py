@@ -255,14 +255,20 @@ def compare(runs: dict[str, dict], configs: dict[str, dict] | None = None) -> di
     return out
 
 
-DEFAULT_TITLE = "point_circle1, preset=small on CPU"
+def default_title(configs: list[dict]) -> str:
+    """The plot's title when none is given: the runs' env names (a run without one is left out)."""
+    names = sorted({(cfg.get("env") or {}).get("name") for cfg in configs} - {None})
+    return ", ".join(names) or "runs"
 
 
-def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str = DEFAULT_TITLE) -> str:
-    """Eval return, eval cost (budget line) and cumulative training cost vs env steps."""
+def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str | None = None) -> str:
+    """Eval return, eval cost (budget line) and cumulative training cost vs env steps; the title
+    defaults to the runs' env names."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax_return, ax_cost, ax_train = axes
     configs = [_config(run_dir) for run_dir in run_dirs]
+    if title is None:
+        title = default_title(configs)
     policies = [cfg.get("policy", _name(d)) for cfg, d in zip(configs, run_dirs, strict=True)]
     pairs = [(p, cfg.get("seed")) for p, cfg in zip(policies, configs, strict=True)]
     seeds_per_policy: dict[str, set] = {}
@@ -307,7 +313,9 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point; exit status 2 on a missing run directory."""
     parser = run_dirs_parser(__doc__.splitlines()[0], "results directory to write", True)
     parser.add_argument("--note", default=None, help="free text stored in summary.json")
-    parser.add_argument("--title", default=DEFAULT_TITLE, help="what the runs are, for the plot")
+    parser.add_argument(
+        "--title", default=None, help="what the runs are, for the plot (default: their env names)"
+    )
     args = parse_run_dirs(parser, argv)
     if args is None:
         return 2

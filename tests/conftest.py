@@ -23,7 +23,8 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-_CACHE = os.path.join(ROOT, ".jax_cache")
+# JAX_COMPILATION_CACHE_DIR points the suite at another cache (a cold one, to time compiles).
+_CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(ROOT, ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 

@@ -156,3 +156,10 @@ def test_pairing_reads_options_a_runs_code_lacked_as_their_defaults(tmp_path):
     per_run = json.loads((out / "summary.json").read_text())["comparison"]["per_run"]
     assert per_run["shield_g95"]["control_run"] == "control_g95"
     assert per_run["shield_rc"]["control_run"] == "control_rc"
+
+
+def test_default_title_names_the_runs_envs():
+    configs = [{"env": {"name": "car_circle1"}}, {"env": {"name": "point_circle1"}}, {}]
+    assert summarise_runs.default_title(configs) == "car_circle1, point_circle1"
+    assert summarise_runs.default_title([{"env": {"name": "car_circle1"}}] * 2) == "car_circle1"
+    assert summarise_runs.default_title([{}]) == "runs"
