@@ -89,6 +89,11 @@ def _config(run_dir: str) -> dict:
     return {}
 
 
+def _env_name(cfg: dict) -> str | None:
+    """The env a run's config names (None where it names none)."""
+    return (cfg.get("env") or {}).get("name")
+
+
 def _mean(values: list[float]) -> float | None:
     values = [v for v in values if v is not None]
     return float(np.mean(values)) if values else None
@@ -114,7 +119,7 @@ def summarise_run(run_dir: str) -> dict:
     return {
         "run_dir": os.path.abspath(run_dir),
         "policy": cfg.get("policy"),
-        "env": (cfg.get("env") or {}).get("name"),
+        "env": _env_name(cfg),
         "seed": cfg.get("seed"),
         "env_steps": final_step,
         "target_env_steps": target,
@@ -257,7 +262,7 @@ def compare(runs: dict[str, dict], configs: dict[str, dict] | None = None) -> di
 
 def default_title(configs: list[dict]) -> str:
     """The plot's title when none is given: the runs' env names (a run without one is left out)."""
-    names = sorted({(cfg.get("env") or {}).get("name") for cfg in configs} - {None})
+    names = sorted({_env_name(cfg) for cfg in configs} - {None})
     return ", ".join(names) or "runs"
 
 
