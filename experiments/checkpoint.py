@@ -31,8 +31,32 @@ def to_host(tree):
     return jax.tree.map(lambda x: np.zeros((1,), x.dtype) if x.size == 0 else x, host)
 
 
+class StateMismatch(ValueError):
+    """A saved state's arrays do not have the shapes of the state it is restored into."""
+
+
 def like(host_tree, template):
-    """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys)."""
+    """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys).
+
+    Raises StateMismatch naming the arrays whose saved shape differs from the template's (orbax
+    restores an array at its saved shape whatever the template says, so this is checked here).
+    """
+    wrong = []
+
+    def check(path, value, ref):
+        if ref.size and _is_key(ref):
+            expected = jax.random.key_data(ref).shape
+        else:
+            expected = ref.shape if ref.size else (1,)
+        if np.shape(value) != expected:
+            wrong.append(f"{jax.tree_util.keystr(path)}: saved {np.shape(value)}, here {expected}")
+
+    jax.tree_util.tree_map_with_path(check, host_tree, template)
+    if wrong:
+        more = f" (and {len(wrong) - 3} more)" if len(wrong) > 3 else ""
+        raise StateMismatch(
+            f"{len(wrong)} saved array(s) differ in shape: " + "; ".join(wrong[:3]) + more
+        )
 
     def put(value, ref):
         if ref.size == 0:
@@ -48,7 +72,7 @@ def like(host_tree, template):
 class Checkpointer:
     """`<logdir>/checkpoints/<step>/{state,meta}`: LoopState arrays plus a JSON of host counters."""
 
-    def __init__(self, directory: str, keep: int):
+    def __init__(self, directory: str, keep: int | None):
         # orbax fails only at wait_until_finished() on a relative path (design.md §7).
         self.directory = os.path.abspath(directory)
         options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
@@ -71,12 +95,18 @@ class Checkpointer:
         self.manager.wait_until_finished()
 
     def restore(self, step: int, template):
-        """(state shaped and placed like `template`, meta dict) from the checkpoint at `step`."""
+        """(state shaped and placed like `template`, meta dict) from the checkpoint at `step`.
+
+        Raises StateMismatch if the saved arrays or their tree differ from the template's.
+        """
         host_template = to_host(template)
         args = ocp.args.Composite(
             state=ocp.args.StandardRestore(host_template), meta=ocp.args.JsonRestore()
         )
-        restored = self.manager.restore(step, args=args)
+        try:
+            restored = self.manager.restore(step, args=args)
+        except ValueError as err:  # orbax: the trees differ (a field added or missing)
+            raise StateMismatch(str(err).split("\nIf this mismatch")[0]) from None
         return like(restored.state, template), dict(restored.meta)
 
     def close(self) -> None:

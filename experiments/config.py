@@ -34,6 +34,8 @@ PRESETS = ("default", "debug", "small")
 # Agent fields fixed by the env and the run, not by the user: set in `agent_config`.
 DERIVED_AGENT_FIELDS = ("image_size", "action_size")
 # Keys that steer logging and stopping, not the numbers: they may change when a run is resumed.
+# (`init_from` / `init_step` choose a run's starting state; they act only before its first
+# checkpoint.)
 HOST_KEYS = (
     "steps",
     "resume",
@@ -48,6 +50,8 @@ HOST_KEYS = (
     "video",
     "video_steps",
     "distributed",
+    "init_from",
+    "init_step",
 )
 # Keys that choose how the same numbers are computed (to float rounding; tested), hence a speed:
 # they may change on resume too, e.g. a run started before one became the preset's.
@@ -142,6 +146,13 @@ class RunConfig:
     video: bool = True  # write a GIF of camera / reconstruction / open-loop prediction at the end
     video_steps: int = 64  # agent steps in that video
     distributed: bool = False  # multi-host: call jax.distributed.initialize() first
+    # A branch: start this (new) run from another run directory's checkpoint, its whole state
+    # (parameters, optimisers, replay, λ, envs, keys, step) and its metrics up to that step, under
+    # this run's config, which may change any key whose arrays keep their shapes (e.g. the
+    # policy, the Lagrange or look-ahead settings). Once this run has a checkpoint of its own, it
+    # resumes from that and these are ignored.
+    init_from: str = ""
+    init_step: int = 0  # the source's checkpoint to branch from (0: its latest)
 
     @property
     def episode_steps(self) -> int:
@@ -249,6 +260,12 @@ def _check_run(cfg: RunConfig) -> None:
         raise ConfigError("early_train_ratio: needs train_ratio > 0 after early_steps")
     if not cfg.time_limit >= 0:
         raise ConfigError(f"time_limit: must be >= 0 seconds (0: none), got {cfg.time_limit!r}")
+    if not (isinstance(cfg.init_step, int) and cfg.init_step >= 0):
+        raise ConfigError(
+            f"init_step: must be an env step >= 0 (0: the latest checkpoint), got {cfg.init_step!r}"
+        )
+    if cfg.init_step and not cfg.init_from:
+        raise ConfigError("init_step is set but init_from is not: say which run to branch from")
     for name in ("eval_lookahead", "late_lookahead"):
         sub = getattr(cfg, name)
         if not (isinstance(sub.horizon, int) and sub.horizon >= 0):

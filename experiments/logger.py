@@ -44,15 +44,32 @@ def _truncate(path: str, step: int) -> None:
 class Logger:
     """Writes every record to metrics.jsonl and TensorBoard, and keeps the progress bar current."""
 
-    def __init__(self, logdir: str, total_steps: int, start_step: int = 0, enabled: bool = True):
+    def __init__(
+        self,
+        logdir: str,
+        total_steps: int,
+        start_step: int = 0,
+        enabled: bool = True,
+        history: list[dict] | None = None,
+    ):
+        """`history`: records to start the log with instead of the directory's own (a branch
+        starts with its source's), written to metrics.jsonl and TensorBoard."""
         self.enabled = enabled
         self.path = os.path.join(logdir, METRICS_FILE)
         self.latest: dict = {}
         if not enabled:  # non-zero processes of a multi-host run stay silent
             return
-        _truncate(self.path, start_step)
+        if history is None:
+            _truncate(self.path, start_step)
+        else:
+            with open(self.path, "w") as f:
+                f.writelines(json.dumps(r) + "\n" for r in history)
         self.file = open(self.path, "a")  # noqa: SIM115 (kept open for the whole run)
         self.writer = SummaryWriter(os.path.join(logdir, "tensorboard"), purge_step=start_step)
+        for record in history or ():
+            for key, value in record.items():
+                if key != "step" and value is not None:
+                    self.writer.add_scalar(key, value, record["step"])
         self.bar = tqdm(
             total=total_steps,
             initial=min(start_step, total_steps),

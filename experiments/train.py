@@ -38,10 +38,85 @@ class DivergedError(RuntimeError):
     """A metric became NaN or infinite; the run stopped without saving that state."""
 
 
+# Written into a branched run's directory: where its starting state came from.
+INIT_FILE = "init_from.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class InitPlan:
+    """A branch (`init_from`): the source run, its checkpoint's env step, the keys that differ."""
+
+    source: str
+    step: int
+    changed: dict  # dotted key -> [source's value, this run's value], host keys left out
+
+
+def _has_checkpoint(logdir: str) -> bool:
+    ckpt_dir = os.path.join(logdir, "checkpoints")
+    return os.path.isdir(ckpt_dir) and any(name.isdigit() for name in os.listdir(ckpt_dir))
+
+
+def _saved_config(logdir: str) -> dict:
+    """A run directory's config.yaml, brought to today's keys (removed ones dropped, new added)."""
+    with open(os.path.join(logdir, CONFIG_FILE)) as f:
+        saved = yaml.safe_load(f) or {}
+    saved = config_lib.without_removed_keys(saved)
+    return config_lib.with_new_keys(saved, config_lib.to_dict(config_lib.RunConfig()))
+
+
+def plan_init(cfg: config_lib.RunConfig) -> InitPlan | None:
+    """The branch `cfg.init_from` asks for, checked before anything is built; None without one,
+    or when `cfg.logdir` already has a checkpoint of its own (the run then resumes from that)."""
+    if not cfg.init_from or _has_checkpoint(cfg.logdir):
+        return None
+    source = os.path.abspath(cfg.init_from)
+    if source == os.path.abspath(cfg.logdir):
+        raise config_lib.ConfigError(
+            f"init_from: {source} is this run's own logdir; to continue a run, leave init_from "
+            "unset (a run resumes from its own checkpoint)"
+        )
+    if not os.path.isdir(source):
+        raise config_lib.ConfigError(f"init_from: no run directory at {source}")
+    if not os.path.exists(os.path.join(source, CONFIG_FILE)):
+        raise config_lib.ConfigError(
+            f"init_from: {source} has no {CONFIG_FILE}: not a run directory"
+        )
+    if not _has_checkpoint(source):
+        raise config_lib.ConfigError(
+            f"init_from: {source} has no checkpoint ({source}/checkpoints is missing or empty)"
+        )
+    source_ckpt = checkpoint_lib.Checkpointer(os.path.join(source, "checkpoints"), None)
+    try:
+        steps = source_ckpt.all_steps()
+    finally:
+        source_ckpt.close()
+    step = cfg.init_step or steps[-1]
+    if step not in steps:
+        raise config_lib.ConfigError(
+            f"init_step: {source} has no checkpoint at env step {step}; it has {steps}"
+        )
+    if step >= cfg.steps:
+        raise config_lib.ConfigError(
+            f"steps: the branch starts at env step {step} (init_from's checkpoint) and steps="
+            f"{cfg.steps} ends it there; steps counts from the source's start, so raise it"
+        )
+    saved, current = _saved_config(source), config_lib.to_dict(cfg)
+    changed = {
+        k: [_get(saved, k), _get(current, k)]
+        for k in config_lib.changed_keys(saved, current)
+        if k not in config_lib.HOST_KEYS
+    }
+    return InitPlan(source=source, step=step, changed=changed)
+
+
+def _branch_records(plan: InitPlan) -> list[dict]:
+    """The source's metrics up to the branch step: the branch's history."""
+    return [r for r in read_metrics(plan.source) if r["step"] <= plan.step]
+
+
 def prepare_run_dir(cfg: config_lib.RunConfig) -> bool:
     """Create or validate `cfg.logdir`, write config.yaml; True if there is a run to resume."""
     logdir = cfg.logdir
-    ckpt_dir = os.path.join(logdir, "checkpoints")
     markers = [CONFIG_FILE, METRICS_FILE, "checkpoints"]
     existing = [m for m in markers if os.path.exists(os.path.join(logdir, m))]
     current = config_lib.to_dict(cfg)
@@ -51,10 +126,7 @@ def prepare_run_dir(cfg: config_lib.RunConfig) -> bool:
             "overwrite it. Pass resume=true to continue it, or a new logdir=... to start afresh."
         )
     if existing and os.path.exists(os.path.join(logdir, CONFIG_FILE)):
-        with open(os.path.join(logdir, CONFIG_FILE)) as f:
-            saved = yaml.safe_load(f) or {}
-        saved = config_lib.without_removed_keys(saved)
-        saved = config_lib.with_new_keys(saved, config_lib.to_dict(config_lib.RunConfig()))
+        saved = _saved_config(logdir)
         changed = [
             k for k in config_lib.changed_keys(saved, current) if k not in config_lib.RESUMABLE_KEYS
         ]
@@ -67,10 +139,7 @@ def prepare_run_dir(cfg: config_lib.RunConfig) -> bool:
     os.makedirs(logdir, exist_ok=True)
     with open(os.path.join(logdir, CONFIG_FILE), "w") as f:
         yaml.safe_dump(current, f, sort_keys=False)
-    has_checkpoint = os.path.isdir(ckpt_dir) and any(
-        name.isdigit() for name in os.listdir(ckpt_dir)
-    )
-    return has_checkpoint
+    return _has_checkpoint(logdir)
 
 
 def _get(tree: dict, dotted: str):
@@ -259,6 +328,32 @@ def build_run(cfg: config_lib.RunConfig) -> Run:
     return _build(dataclasses.replace(cfg, **blank))
 
 
+def _restore_branch(plan: InitPlan, template):
+    """(state, meta) from the source's checkpoint at `plan.step`, into this run's `template`."""
+    source = checkpoint_lib.Checkpointer(os.path.join(plan.source, "checkpoints"), None)
+    try:
+        return source.restore(plan.step, template)
+    except checkpoint_lib.StateMismatch as err:
+        differ = ", ".join(plan.changed) or "none"
+        raise config_lib.ConfigError(
+            f"init_from: the state saved in {plan.source} at env step {plan.step} does not fit "
+            f"this run's ({err}). Keys that differ from that run's config: {differ}. Keys that "
+            "size the state (num_envs, image_size, replay_capacity, the model's sizes, "
+            "agent.batch_length, agent.lagrange.window, ...) must match it."
+        ) from None
+    finally:
+        source.close()
+
+
+def _start_branch_dir(logdir: str, plan: InitPlan) -> None:
+    """Clear what an earlier, interrupted start of this branch logged, and say where it began."""
+    import shutil
+
+    shutil.rmtree(os.path.join(logdir, "tensorboard"), ignore_errors=True)
+    with open(os.path.join(logdir, INIT_FILE), "w") as f:
+        json.dump(dataclasses.asdict(plan), f, indent=2)
+
+
 def _crossed(before: int, after: int, every: int) -> bool:
     return after // every > before // every
 
@@ -269,6 +364,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
         jax.distributed.initialize()
     cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
     chief = jax.process_index() == 0
+    plan = plan_init(cfg)  # before the run dir is touched: a bad init_from leaves nothing behind
     resuming = prepare_run_dir(cfg) if chief else True
     run = build_run(cfg)
     spec = run.spec
@@ -277,12 +373,26 @@ def train(cfg: config_lib.RunConfig) -> dict:
     )
     state = run.init_state(cfg.seed)
     meta = {"step": 0, "wall_seconds": 0.0, "elapsed_seconds": 0.0}
+    history = None
     if resuming and checkpointer.latest_step() is not None:
         state, meta = checkpointer.restore(checkpointer.latest_step(), state)
+    elif plan is not None:
+        state, meta = _restore_branch(plan, state)
+        history = _branch_records(plan)
+        if chief:
+            _start_branch_dir(cfg.logdir, plan)
     step = int(meta["step"])
-    logger = Logger(cfg.logdir, cfg.steps, start_step=step, enabled=chief)
-    if step:
+    logger = Logger(cfg.logdir, cfg.steps, start_step=step, enabled=chief, history=history)
+    if plan is not None:
+        changes = "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in plan.changed.items())
+        logger.message(
+            f"branching from {plan.source} at env step {step} (its checkpoint), "
+            + (f"changed: {changes}" if changes else "no algorithm key changed")
+        )
+    elif step:
         logger.message(f"resuming {cfg.logdir} at env step {step}")
+        if cfg.init_from:
+            logger.message(f"init_from={cfg.init_from} ignored: this run has its own checkpoint")
     logger.message(
         f"{cfg.env.name}: {cfg.num_envs} envs on {jax.device_count()} device(s) "
         f"({jax.devices()[0].device_kind}), {spec.env_steps_per_epoch} env steps per epoch, "

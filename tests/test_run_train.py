@@ -274,3 +274,104 @@ def test_probe_safety_replays_the_eval_episodes(resume_runs):
     assert 0.0 < report["critic_cut_weight"] < 1.0
     with pytest.raises(SystemExit, match="--modes"):
         probe_safety.main([resume_runs[0], "--modes", "nope"])
+
+
+@pytest.fixture(scope="module")
+def branch_run(resume_runs, tmp_path_factory):
+    """(straight, branch): `init_from` the straight run's 1024 checkpoint, trained to 2048 under
+    the same config: a branch that changes nothing must be the straight run's second half."""
+    from experiments import config, train
+
+    straight = resume_runs[0]
+    logdir = str(tmp_path_factory.mktemp("branch") / "b")
+    args = [*DEBUG, "steps=2048", f"logdir={logdir}", "video=false"]
+    train.train(config.compose([*args, f"init_from={straight}", "init_step=1024"]))
+    return straight, logdir, args
+
+
+def test_branch_continues_its_source_exactly(branch_run, capsys):
+    import orbax.checkpoint as ocp
+
+    from experiments import checkpoint, config, train
+
+    straight, branch, args = branch_run
+
+    def strip(records):
+        return [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in records]
+
+    assert strip(_records(branch)) == strip(_records(straight))
+    # The source's history is the branch's first lines, perf/ figures and all.
+    assert [r for r in _records(branch) if r["step"] <= 1024] == [
+        r for r in _records(straight) if r["step"] <= 1024
+    ]
+    init = json.load(open(os.path.join(branch, train.INIT_FILE)))
+    assert init == {"source": straight, "step": 1024, "changed": {}}
+    assert any(f.startswith("events.out") for f in os.listdir(os.path.join(branch, "tensorboard")))
+    restored = []
+    for logdir in (straight, branch):
+        ckpt = checkpoint.Checkpointer(os.path.join(logdir, "checkpoints"), keep=3)
+        tree = ckpt.manager.restore(2048, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+        restored.append(np.concatenate([np.ravel(x) for x in _leaves(tree.state)]))
+        ckpt.close()
+    np.testing.assert_array_equal(restored[0], restored[1])
+    # Run again with its own checkpoint, the branch resumes from that, whatever init_from says.
+    capsys.readouterr()
+    cfg = config.compose([*args, "steps=3072", f"init_from={straight}"])
+    train.train(cfg)
+    err = capsys.readouterr().err
+    assert f"resuming {branch} at env step 2048" in err and "ignored" in err
+    assert max(r["step"] for r in _records(branch)) == 3072
+    assert strip(_records(branch))[: len(_records(straight))] == strip(_records(straight))
+
+
+def test_branch_plan_reports_changes_and_refuses_bad_sources(resume_runs, tmp_path):
+    from experiments import config, train
+
+    straight = resume_runs[0]
+    new = str(tmp_path / "new")
+
+    def plan(*extra):
+        return train.plan_init(config.compose([*DEBUG, f"logdir={new}", "steps=4096", *extra]))
+
+    assert plan() is None
+    got = plan(f"init_from={straight}", "policy=control", "agent.lookahead.threshold=2.0")
+    assert got.step == 2048 and got.source == straight  # latest checkpoint by default
+    assert got.changed == {"agent.lookahead.threshold": [1.0, 2.0], "policy": ["shield", "control"]}
+    assert plan(f"init_from={straight}", "init_step=1024").step == 1024
+    missing = r"no checkpoint at env step 1000; it has \[1024, 2048\]"
+    with pytest.raises(config.ConfigError, match=missing):
+        plan(f"init_from={straight}", "init_step=1000")
+    with pytest.raises(config.ConfigError, match="no run directory"):
+        plan(f"init_from={tmp_path / 'nowhere'}")
+    os.makedirs(tmp_path / "empty")
+    with pytest.raises(config.ConfigError, match="has no config.yaml"):
+        plan(f"init_from={tmp_path / 'empty'}")
+    (tmp_path / "empty" / "config.yaml").write_text("seed: 0\n")
+    with pytest.raises(config.ConfigError, match="has no checkpoint"):
+        plan(f"init_from={tmp_path / 'empty'}")
+    with pytest.raises(config.ConfigError, match="this run's own logdir"):
+        train.plan_init(config.compose([*DEBUG, f"logdir={new}", f"init_from={new}"]))
+    with pytest.raises(config.ConfigError, match="steps: the branch starts at env step 2048"):
+        plan(f"init_from={straight}", "steps=2048")
+    with pytest.raises(config.ConfigError, match="init_step: must be an env step"):
+        config.compose([*DEBUG, f"init_from={straight}", "init_step=-1"])
+    with pytest.raises(config.ConfigError, match="init_from is not"):
+        config.compose([*DEBUG, "init_step=1024"])
+    assert not os.path.exists(new)  # planning touches nothing
+
+
+def test_restore_names_arrays_whose_shape_changed(tmp_path):
+    import jax.numpy as jnp
+
+    from experiments import checkpoint
+
+    ckpt = checkpoint.Checkpointer(str(tmp_path / "c"), keep=2)
+    ckpt.save(5, {"a": jnp.zeros(3), "b": {"c": jnp.ones((2, 2))}}, {"step": 5})
+    state, meta = ckpt.restore(5, {"a": jnp.ones(3), "b": {"c": jnp.zeros((2, 2))}})
+    assert meta == {"step": 5} and float(state["b"]["c"].sum()) == 4.0
+    # orbax alone would restore "a" at its saved shape (3,) into a template of (4,).
+    with pytest.raises(checkpoint.StateMismatch, match=r"\['a'\]: saved \(3,\), here \(4,\)"):
+        ckpt.restore(5, {"a": jnp.zeros(4), "b": {"c": jnp.ones((2, 2))}})
+    with pytest.raises(checkpoint.StateMismatch, match="b.d"):
+        ckpt.restore(5, {"a": jnp.zeros(3), "b": {"c": jnp.ones((2, 2)), "d": jnp.ones(1)}})
+    ckpt.close()
