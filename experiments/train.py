@@ -365,6 +365,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
     chief = jax.process_index() == 0
     plan = plan_init(cfg)  # before the run dir is touched: a bad init_from leaves nothing behind
+    fresh = not os.path.exists(cfg.logdir)
     resuming = prepare_run_dir(cfg) if chief else True
     run = build_run(cfg)
     spec = run.spec
@@ -377,7 +378,15 @@ def train(cfg: config_lib.RunConfig) -> dict:
     if resuming and checkpointer.latest_step() is not None:
         state, meta = checkpointer.restore(checkpointer.latest_step(), state)
     elif plan is not None:
-        state, meta = _restore_branch(plan, state)
+        try:
+            state, meta = _restore_branch(plan, state)
+        except config_lib.ConfigError:
+            checkpointer.close()
+            if fresh and chief:  # the state does not fit: leave no half-made run behind
+                import shutil
+
+                shutil.rmtree(cfg.logdir, ignore_errors=True)
+            raise
         history = _branch_records(plan)
         if chief:
             _start_branch_dir(cfg.logdir, plan)

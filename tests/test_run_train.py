@@ -360,6 +360,20 @@ def test_branch_plan_reports_changes_and_refuses_bad_sources(resume_runs, tmp_pa
     assert not os.path.exists(new)  # planning touches nothing
 
 
+def test_branch_refuses_a_state_that_does_not_fit(resume_runs, tmp_path):
+    from experiments import config, train
+
+    # Half the envs: the env and replay arrays change shape. Found after the run is built (its
+    # state is the template); the new run directory is removed again.
+    new = str(tmp_path / "new")
+    cfg = config.compose(
+        [*DEBUG, f"logdir={new}", "steps=4096", "num_envs=2", f"init_from={resume_runs[0]}"]
+    )
+    with pytest.raises(config.ConfigError, match=r"does not fit.*differ in shape.*num_envs"):
+        train.train(cfg)
+    assert not os.path.exists(new)
+
+
 def test_restore_names_arrays_whose_shape_changed(tmp_path):
     import jax.numpy as jnp
 
