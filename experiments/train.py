@@ -375,8 +375,17 @@ def train(cfg: config_lib.RunConfig) -> dict:
     state = run.init_state(cfg.seed)
     meta = {"step": 0, "wall_seconds": 0.0, "elapsed_seconds": 0.0}
     history = None
-    if resuming and checkpointer.latest_step() is not None:
-        state, meta = checkpointer.restore(checkpointer.latest_step(), state)
+    latest = checkpointer.latest_step() if resuming else None
+    if latest is not None:
+        try:
+            state, meta = checkpointer.restore(latest, state)
+        except checkpoint_lib.StateMismatch as err:
+            checkpointer.close()
+            raise config_lib.ConfigError(
+                f"cannot resume {cfg.logdir}: its checkpoint at env step {latest} does not fit "
+                f"the state this code builds ({err}); was it written by another version? It is "
+                "left as it was."
+            ) from None
     elif plan is not None:
         try:
             state, meta = _restore_branch(plan, state)

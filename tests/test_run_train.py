@@ -389,3 +389,20 @@ def test_restore_names_arrays_whose_shape_changed(tmp_path):
     with pytest.raises(checkpoint.StateMismatch, match="b.d"):
         ckpt.restore(5, {"a": jnp.zeros(3), "b": {"c": jnp.ones((2, 2)), "d": jnp.ones(1)}})
     ckpt.close()
+
+
+def test_resume_refuses_a_checkpoint_that_does_not_fit(resume_runs, tmp_path):
+    import jax.numpy as jnp
+
+    from experiments import checkpoint, config, train
+
+    # A run directory whose checkpoint holds some other tree (as another code version might).
+    logdir = str(tmp_path / "odd")
+    cfg = config.compose([*DEBUG, "steps=4096", f"logdir={logdir}", "video=false"])
+    train.prepare_run_dir(cfg)
+    ckpt = checkpoint.Checkpointer(os.path.join(logdir, "checkpoints"), keep=2)
+    ckpt.save(1024, {"a": jnp.zeros(3)}, {"step": 1024})
+    ckpt.close()
+    with pytest.raises(config.ConfigError, match=r"cannot resume .* env step 1024 does not fit"):
+        train.train(cfg)
+    assert os.listdir(os.path.join(logdir, "checkpoints")) == ["1024"]
