@@ -36,27 +36,7 @@ class StateMismatch(ValueError):
 
 
 def like(host_tree, template):
-    """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys).
-
-    Raises StateMismatch naming the arrays whose saved shape differs from the template's (orbax
-    restores an array at its saved shape whatever the template says, so this is checked here).
-    """
-    wrong = []
-
-    def check(path, value, ref):
-        if ref.size and _is_key(ref):
-            expected = jax.random.key_data(ref).shape
-        else:
-            expected = ref.shape if ref.size else (1,)
-        if np.shape(value) != expected:
-            wrong.append(f"{jax.tree_util.keystr(path)}: saved {np.shape(value)}, here {expected}")
-
-    jax.tree_util.tree_map_with_path(check, host_tree, template)
-    if wrong:
-        more = f" (and {len(wrong) - 3} more)" if len(wrong) > 3 else ""
-        raise StateMismatch(
-            f"{len(wrong)} saved array(s) differ in shape: " + "; ".join(wrong[:3]) + more
-        )
+    """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys)."""
 
     def put(value, ref):
         if ref.size == 0:
@@ -67,6 +47,23 @@ def like(host_tree, template):
         return jax.device_put(np.asarray(value, ref.dtype), ref.sharding)
 
     return jax.tree.map(put, host_tree, template)
+
+
+def _check_shapes(restored, host_template) -> None:
+    """StateMismatch naming the arrays whose saved shape differs from the template's: orbax
+    restores an array at its saved shape whatever the template says."""
+    wrong = []
+
+    def check(path, value, ref):
+        if np.shape(value) != np.shape(ref):
+            wrong.append(f"{jax.tree_util.keystr(path)}: saved {np.shape(value)}, here {ref.shape}")
+
+    jax.tree_util.tree_map_with_path(check, restored, host_template)
+    if wrong:
+        more = f" (and {len(wrong) - 3} more)" if len(wrong) > 3 else ""
+        raise StateMismatch(
+            f"{len(wrong)} saved array(s) differ in shape: " + "; ".join(wrong[:3]) + more
+        )
 
 
 class Checkpointer:
@@ -107,6 +104,7 @@ class Checkpointer:
             restored = self.manager.restore(step, args=args)
         except ValueError as err:  # orbax: the trees differ (a field added or missing)
             raise StateMismatch(str(err).split("\nIf this mismatch")[0]) from None
+        _check_shapes(restored.state, host_template)
         return like(restored.state, template), dict(restored.meta)
 
     def close(self) -> None:

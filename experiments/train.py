@@ -13,6 +13,7 @@ import functools
 import json
 import math
 import os
+import shutil
 import sys
 import time
 
@@ -347,8 +348,6 @@ def _restore_branch(plan: InitPlan, template):
 
 def _start_branch_dir(logdir: str, plan: InitPlan) -> None:
     """Clear what an earlier, interrupted start of this branch logged, and say where it began."""
-    import shutil
-
     shutil.rmtree(os.path.join(logdir, "tensorboard"), ignore_errors=True)
     with open(os.path.join(logdir, INIT_FILE), "w") as f:
         json.dump(dataclasses.asdict(plan), f, indent=2)
@@ -392,8 +391,6 @@ def train(cfg: config_lib.RunConfig) -> dict:
         except config_lib.ConfigError:
             checkpointer.close()
             if fresh and chief:  # the state does not fit: leave no half-made run behind
-                import shutil
-
                 shutil.rmtree(cfg.logdir, ignore_errors=True)
             raise
         history = _branch_records(plan)
