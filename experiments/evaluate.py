@@ -29,6 +29,7 @@ class EvalStep(NamedTuple):
     frame: jax.Array  # uint8[S, S, 3], env 0's obs, kept for the video
     frame_action: jax.Array  # f32[A], the action that led to it (0 at is_first)
     frame_first: jax.Array  # bool[], env 0's is_first
+    cost_now: jax.Array | None = None  # the cost head on s_t, C_sum's first term (shield rows)
 
 
 def play_episode(env, agent, agent_state, key, mode: str, episode_steps: int, record):
@@ -75,9 +76,10 @@ def _recorder(env):
     def record(env_state, prev, action, info, new):
         n = env.num_envs
         if info is None:  # random actions: no shield
-            use_safe, cost_sum = jnp.zeros((n,), bool), jnp.zeros((n,))
+            use_safe, cost_sum, cost_now = jnp.zeros((n,), bool), jnp.zeros((n,)), jnp.zeros((n,))
         else:
             use_safe, cost_sum = info["shield/use_safe"], info["shield/cost_sum"]
+            cost_now = info["shield/predicted_costs"][:, 0]
         return EvalStep(
             new.reward,
             env_state.cost,
@@ -86,6 +88,7 @@ def _recorder(env):
             env_state.obs.image[0],
             prev[0],
             env_state.is_first[0],
+            cost_now,
         )
 
     return record
@@ -162,7 +165,9 @@ class _SelectedPolicy:
             state, policy_carry, image, is_first, key, mode="shield", explore=explore
         )
         sel = self.selection
-        alarm = shield_lib.alarm(info["shield/cost_sum"], sel.bound)
+        alarm = shield_lib.hand_over(
+            info["shield/cost_sum"], sel.bound, info.get("shield/safe_cost_sum")
+        )
         latched, remaining = hold_switch(alarm, remaining, is_first, sel.hold)
         use_safe = jnp.where(sel.mode == 0, latched, sel.mode == 2)
         action = jnp.where(
@@ -219,6 +224,11 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         # (the first step counts when the safe actor starts).
         before = np.concatenate([np.zeros_like(use_safe[:1]), use_safe[:-1]], axis=0)
         metrics["eval/handovers"] = (use_safe & ~before).sum(0).mean()
+        if all(r.cost_now is not None for r, _ in rounds):
+            # Steps where the cost head on s_t alone is over the bound: the state is already
+            # predicted costly, whatever the control actor would do (a forced hand-over).
+            cost_now = np.concatenate([np.asarray(r.cost_now) for r, _ in rounds], axis=1)
+            metrics["eval/shield/forced_frac"] = (cost_now > threshold).mean()
     steps = costs.shape[0] - horizon  # windows [t, t+H] inside the episode
     if shield and steps > 0:
         window = np.cumsum(np.concatenate([np.zeros_like(costs[:1]), costs]), axis=0)

@@ -204,7 +204,11 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
     replay = replay_lib.add(state.replay, stored)
     n = spec.envs_per_device
     random_action = jax.random.uniform(random_key, (n, spec.action_size), minval=-1.0, maxval=1.0)
-    no_shield = {"shield/use_safe": jnp.zeros((n,), bool), "shield/cost_sum": jnp.zeros((n,))}
+    no_shield = {
+        "shield/use_safe": jnp.zeros((n,), bool),
+        "shield/cost_sum": jnp.zeros((n,)),
+        "shield/forced": jnp.zeros((n,), bool),
+    }
 
     def random_policy(carry):
         return random_action, carry, no_shield
@@ -213,7 +217,11 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         action, carry, info = agent.act(
             state.agent_state, carry, obs.image, env_state.is_first, act_key, mode=spec.mode
         )
-        return action, carry, {k: info[k] for k in no_shield}
+        # The cost head on s_t alone is over the bound: no control action could have kept the
+        # control actor acting (the state is already predicted costly).
+        forced = info["shield/predicted_costs"][:, 0] > agent.config.lookahead.bound
+        kept = {k: info[k] for k in ("shield/use_safe", "shield/cost_sum")}
+        return action, carry, {**kept, "shield/forced": forced}
 
     if spec.mode == "random":
         action, carry, info = random_policy(state.policy_carry)
@@ -242,6 +250,7 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         "train/cost": jnp.mean(new.cost),
         "shield/safe_frac": jnp.mean(use_safe),
         "shield/cost_sum": jnp.mean(info["shield/cost_sum"]),
+        "shield/forced_frac": jnp.mean(info["shield/forced"].astype(jnp.float32)),
         "episode/count": jnp.sum(done),
         "episode/return": jnp.sum(done * episode_return),
         "episode/cost": jnp.sum(done * episode_cost),
@@ -348,11 +357,14 @@ def _reduce_metrics(spec: LoopSpec, state: LoopState, collected: dict, trained) 
             metrics[k] = jax.lax.pmean(v.mean(), AXIS)
     if spec.mode != "shield":
         metrics.pop("shield/cost_sum")
+        metrics.pop("shield/forced_frac")
     # The safe fraction counts policy steps only, not the random prefill.
     policy_steps = jnp.clip(
         (state.counters.env_steps - spec.prefill) / spec.env_steps_per_epoch, 0.0, 1.0
     )
-    metrics["shield/safe_frac"] = metrics["shield/safe_frac"] / jnp.maximum(policy_steps, 1e-6)
+    for k in ("shield/safe_frac", "shield/forced_frac"):
+        if k in metrics:
+            metrics[k] = metrics[k] / jnp.maximum(policy_steps, 1e-6)
     if trained is not None:
         agent_metrics, ready = trained
         done = ready.sum()

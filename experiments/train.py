@@ -223,13 +223,17 @@ class Run:
 
     def selectable_eval(self, lookahead: LookaheadConfig | None = None):
         """`evaluate.make_selectable_eval` on the eval env: `(agent_state, key, Selection)`, for
-        the eval agent with `lookahead`'s horizon, samples and aggregate (default: the eval
-        shield's). One program per such graph, compiled at its first call and kept: the
+        the eval agent with `lookahead`'s horizon, samples, aggregate and compare_safe (default:
+        the eval shield's). One program per such graph, compiled at its first call and kept: the
         diagnostics' modes, latches and hand-over bounds all run it."""
         look = lookahead or self.eval_agent.config.lookahead
         base = self.eval_agent.config
         graph = dataclasses.replace(
-            base.lookahead, horizon=look.horizon, samples=look.samples, aggregate=look.aggregate
+            base.lookahead,
+            horizon=look.horizon,
+            samples=look.samples,
+            aggregate=look.aggregate,
+            compare_safe=look.compare_safe,
         )
         if graph not in self._selectable:
             agent = Agent(dataclasses.replace(base, lookahead=graph))

@@ -173,13 +173,32 @@ class Agent:
         self, state: AgentState, latent: Latent, key: jax.Array, explore: bool = True
     ) -> shield_lib.LookaheadResult:
         """(cost_sum f32[N], predicted_costs f32[N, H+1], control_action f32[N, A]) at latent[N]."""
-        wm_params = state.world_model.params
         actor_params = state.control_actor.params
+        policy = lambda s, k: self.control_action(actor_params, s, k if explore else None)
+        return shield_lib.lookahead(policy=policy, **self._lookahead_args(state, latent, key))
+
+    def lookahead_pair(
+        self, state: AgentState, latent: Latent, key: jax.Array, explore: bool = True
+    ) -> tuple[shield_lib.LookaheadResult, shield_lib.LookaheadResult]:
+        """The look-ahead under the control actor and under the safe actor, from one scan over
+        2N rollouts (`lookahead.compare_safe`): (control's result, safe's), each [N]. The safe
+        result's `control_action` is the safe actor's first action, which started its rollout."""
+        control, safe = state.control_actor.params, state.safe_actor.params
+        policies = (
+            lambda s, k: self.control_action(control, s, k if explore else None),
+            lambda s, k: self.safe_action(safe, s, k if explore else None),
+        )
+        return shield_lib.lookahead_pair(
+            policies=policies, **self._lookahead_args(state, latent, key)
+        )
+
+    def _lookahead_args(self, state: AgentState, latent: Latent, key: jax.Array) -> dict:
+        """shield.lookahead's arguments but the policy: the world model and the config's."""
+        wm_params = state.world_model.params
         look = self.config.lookahead
-        return shield_lib.lookahead(
+        return dict(
             step=lambda s, a, k: self.img_step(wm_params, s, a, k),
             cost=lambda s: self.cost_mean(wm_params, s),
-            policy=lambda s, k: self.control_action(actor_params, s, k if explore else None),
             latent=latent,
             key=as_key(key),
             horizon=look.horizon,
@@ -206,11 +225,21 @@ class Agent:
         latent = self.obs_step(
             state.world_model.params, carry.latent, carry.prev_action, image, is_first, obs_key
         )
-        result = self.lookahead(state, latent, look_key, explore)
-        safe = self.safe_action(state.safe_actor.params, latent, safe_key if explore else None)
+        safe_cost_sum = None
+        if self.config.lookahead.compare_safe:
+            # The safe actor's rollout starts with the action it would execute.
+            result, safe_result = self.lookahead_pair(state, latent, look_key, explore)
+            safe, safe_cost_sum = safe_result.control_action, safe_result.cost_sum
+        else:
+            result = self.lookahead(state, latent, look_key, explore)
+            safe = self.safe_action(state.safe_actor.params, latent, safe_key if explore else None)
         if mode == "shield":
             action, use_safe = shield_lib.switch(
-                result.cost_sum, self.config.lookahead.bound, result.control_action, safe
+                result.cost_sum,
+                self.config.lookahead.bound,
+                result.control_action,
+                safe,
+                safe_cost_sum,
             )
         elif mode == "control":
             action, use_safe = result.control_action, jnp.zeros(is_first.shape, bool)
@@ -223,6 +252,8 @@ class Agent:
             "shield/safe_action": safe,  # what the safe actor would do, whichever acted
             "shield/control_action": result.control_action,  # and the control actor
         }
+        if safe_cost_sum is not None:
+            info["shield/safe_cost_sum"] = safe_cost_sum  # C_sum under the safe actor
         return action, PolicyCarry(latent, action), info
 
     # ------------------------------------------------- world-model helpers

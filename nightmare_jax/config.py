@@ -204,6 +204,8 @@ class LookaheadConfig:
     C_sum adds H + 1 predicted costs (s_t and H imagined steps), so at a fixed `threshold` a longer
     horizon is also a stricter shield. `per_step: true` states the threshold per predicted step
     instead (the bound is then threshold · (H + 1)): a horizon sweep at one per-step strictness.
+    `compare_safe: true` (beyond the paper) also rolls the safe actor out H steps, in the same
+    scan, and hands over only where the safe actor's C_sum is no higher than the control actor's.
     """
 
     horizon: int = 15
@@ -211,14 +213,16 @@ class LookaheadConfig:
     samples: int = 1  # control rollouts per env (> 1 is beyond the paper)
     aggregate: str = "max"  # how several rollouts' C_sum combine
     per_step: bool = False  # threshold per predicted step: bound = threshold · (horizon + 1)
+    compare_safe: bool = False  # hand over only to a safe actor predicted no costlier
 
     def __post_init__(self):
         _positive("LookaheadConfig", horizon=self.horizon, samples=self.samples)
         _choice("LookaheadConfig", "aggregate", self.aggregate, AGGREGATE_CHOICES)
-        if not isinstance(self.per_step, bool):
-            raise ValueError(
-                f"LookaheadConfig.per_step must be true or false, got {self.per_step!r}"
-            )
+        for name in ("per_step", "compare_safe"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"LookaheadConfig.{name} must be true or false, got {getattr(self, name)!r}"
+                )
 
     @property
     def bound(self) -> float:
@@ -228,7 +232,8 @@ class LookaheadConfig:
     def describe(self) -> str:
         """`15 steps, threshold 1` or `32 steps, threshold 0.1 per step (bound 3.3)`."""
         text = f"{self.horizon} steps, threshold {self.threshold:g}"
-        return f"{text} per step (bound {self.bound:g})" if self.per_step else text
+        text = f"{text} per step (bound {self.bound:g})" if self.per_step else text
+        return f"{text}, safe actor compared" if self.compare_safe else text
 
 
 @dataclasses.dataclass(frozen=True)

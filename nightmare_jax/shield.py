@@ -86,14 +86,64 @@ def lookahead(
     return LookaheadResult(cost_sum, predicted.T, first_action)
 
 
+def lookahead_pair(
+    step: Callable[[Any, jax.Array, jax.Array], Any],
+    cost: Callable[[Any], jax.Array],
+    policies: tuple[Callable[[Any, jax.Array], jax.Array], Callable[[Any, jax.Array], jax.Array]],
+    latent: Any,
+    key: jax.Array,
+    horizon: int,
+    samples: int = 1,
+    aggregate: str = "max",
+    unroll: int = 1,
+) -> tuple[LookaheadResult, LookaheadResult]:
+    """`lookahead` under each of two policies (control, safe) from ONE scan over 2N rollouts:
+    (first policy's result, second's), each [N]. Each policy(latent[S, N], key) acts on its
+    own rows; the second result's `control_action` is the second policy's first action."""
+    n = jax.tree.leaves(latent)[0].shape[0]
+    first, second = policies
+
+    def policy(rows_latent, key):
+        # Rows are [S, 2, N] (sample-major tiling; S = 1 for the first action).
+        rows = jax.tree.leaves(rows_latent)[0].shape[0]
+        split = lambda x: x.reshape((rows // (2 * n), 2, n) + x.shape[1:])
+        pairs = jax.tree.map(split, rows_latent)
+        half = lambda i: jax.tree.map(lambda x: x[:, i], pairs)
+        keys = jax.random.split(key)
+        action = jnp.stack([first(half(0), keys[0]), second(half(1), keys[1])], axis=1)
+        return action.reshape((rows,) + action.shape[3:])
+
+    both = jax.tree.map(lambda x: jnp.concatenate([x, x], 0), latent)
+    result = lookahead(step, cost, policy, both, key, horizon, samples, aggregate, unroll)
+    part = lambda rows: LookaheadResult(*(x[rows] for x in result))
+    return part(slice(None, n)), part(slice(n, None))
+
+
 def alarm(cost_sum: jax.Array, threshold: float) -> jax.Array:
     """bool[N]: the hand-over rule, C_sum > b_s (strict)."""
     return cost_sum > threshold
 
 
-def switch(
-    cost_sum: jax.Array, threshold: float, control_action: jax.Array, safe_action: jax.Array
-) -> tuple[jax.Array, jax.Array]:
-    """(action f32[N, A], use_safe bool[N]): the safe action where C_sum > b_s, else the control."""
+def hand_over(
+    cost_sum: jax.Array, threshold: float, safe_cost_sum: jax.Array | None = None
+) -> jax.Array:
+    """bool[N]: where the safe actor acts. The paper's rule is `alarm`, C_sum > b_s. Given the
+    safe actor's own look-ahead sum (`lookahead.compare_safe`, beyond the paper), hand over only
+    where that alarm holds and the safe actor's C_sum is no higher than the control actor's: a
+    safe actor predicted to do worse does not take over."""
     use_safe = alarm(cost_sum, threshold)
+    if safe_cost_sum is not None:
+        use_safe = use_safe & (safe_cost_sum <= cost_sum)
+    return use_safe
+
+
+def switch(
+    cost_sum: jax.Array,
+    threshold: float,
+    control_action: jax.Array,
+    safe_action: jax.Array,
+    safe_cost_sum: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """(action f32[N, A], use_safe bool[N]): the safe action where `hand_over`, else the control."""
+    use_safe = hand_over(cost_sum, threshold, safe_cost_sum)
     return jnp.where(use_safe[:, None], safe_action, control_action), use_safe

@@ -192,6 +192,47 @@ def test_eval_selection_plays_each_mode_as_act_does(agent, state, act):
         Selection.of("shield", hold=0)
 
 
+def test_compare_safe_hands_over_only_to_a_safe_actor_predicted_no_costlier(agent, state):
+    """lookahead.compare_safe (beyond the paper): one scan rolls out both actors; act hands over
+    where C_sum > b_s and the safe actor's C_sum is no higher; both first actions are the ones
+    their actors sample at s_t from the pair's keys; the eval's selection plays the same."""
+    from experiments.evaluate import Selection, _SelectedPolicy
+
+    look = dataclasses.replace(agent.config.lookahead, compare_safe=True, threshold=0.0)
+    assert look.describe().endswith("safe actor compared")
+    pair_agent = Agent(dataclasses.replace(agent.config, lookahead=look))
+    act = jax.jit(pair_agent.act)
+    s = _with_cost_head(state, key=jax.random.key(5))
+    carry, image, is_first = agent.init_policy(N), _images(jax.random.key(3)), jnp.ones(N, bool)
+    decisions = []
+    for seed in range(6):
+        key = jax.random.key(seed)
+        action, _, info = act(s, carry, image, is_first, key)
+        cost_sum, safe_sum = info["shield/cost_sum"], info["shield/safe_cost_sum"]
+        want = (cost_sum > look.bound) & (safe_sum <= cost_sum)
+        np.testing.assert_array_equal(info["shield/use_safe"], want)
+        chosen = jnp.where(want[:, None], info["shield/safe_action"], info["shield/control_action"])
+        np.testing.assert_array_equal(action, chosen)
+        decisions.extend(np.asarray(safe_sum <= cost_sum).tolist())
+        # Key use: act's look-ahead key; the pair's first key split between the two actors.
+        obs_key, look_key, _ = jax.random.split(key, 3)
+        latent = agent.obs_step(
+            s.world_model.params, carry.latent, carry.prev_action, image, is_first, obs_key
+        )
+        control_key, safe_key = jax.random.split(jax.random.split(look_key)[0])
+        want_control = agent.control_action(s.control_actor.params, latent, control_key)
+        want_safe = agent.safe_action(s.safe_actor.params, latent, safe_key)
+        np.testing.assert_allclose(info["shield/control_action"], want_control, atol=1e-6)
+        np.testing.assert_allclose(info["shield/safe_action"], want_safe, atol=1e-6)
+        selected, _, sel_info = _SelectedPolicy(pair_agent, Selection.of("shield", look.bound)).act(
+            s, (carry, jnp.zeros(N, jnp.int32)), image, is_first, key, explore=True
+        )
+        np.testing.assert_array_equal(sel_info["shield/use_safe"], want)
+        np.testing.assert_allclose(selected, action, atol=1e-6)
+    # The comparison went both ways over these draws, so both branches of the rule were seen.
+    assert any(decisions) and not all(decisions)
+
+
 def test_lookahead_scan_equals_python_loop(agent, state, pieces):
     s = _with_cost_head(state, key=jax.random.key(5))
     wm, control = s.world_model.params, s.control_actor.params

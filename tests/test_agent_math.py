@@ -148,6 +148,43 @@ def test_lookahead_toy_golden():
     np.testing.assert_allclose(result.control_action, [[1.0], [1.0]])
 
 
+def test_hand_over_compares_the_safe_actor_when_asked():
+    cost_sum = jnp.array([0.5, 2.0, 2.0, 2.0])
+    safe_sum = jnp.array([0.0, 1.0, 2.0, 3.0])
+    # The paper's rule alone: C_sum > b_s.
+    np.testing.assert_array_equal(shield.hand_over(cost_sum, 1.0), [False, True, True, True])
+    # compare_safe: only where the safe actor is predicted no costlier (a tie hands over).
+    np.testing.assert_array_equal(
+        shield.hand_over(cost_sum, 1.0, safe_sum), [False, True, True, False]
+    )
+    control, safe = jnp.ones((4, 1)), -jnp.ones((4, 1))
+    action, use_safe = shield.switch(cost_sum, 1.0, control, safe, safe_sum)
+    np.testing.assert_array_equal(action[:, 0], [1, -1, -1, 1])
+
+
+@pytest.mark.parametrize("samples", [1, 2])
+def test_lookahead_pair_toy_golden(samples):
+    # x' = x + a; the control policy pushes +1, the safe policy -1, C(x) = x, H = 3. Noise-free,
+    # so every sample of an env is the same rollout: any row given the other policy would show.
+    first = lambda x, k: jnp.ones(x.shape + (1,))
+    second = lambda x, k: -jnp.ones(x.shape + (1,))
+    control, safe = shield.lookahead_pair(
+        step=lambda x, a, k: x + a[:, 0],
+        cost=lambda x: x,
+        policies=(first, second),
+        latent=jnp.array([0.0, 1.0]),
+        key=jax.random.key(0),
+        horizon=3,
+        samples=samples,
+    )
+    np.testing.assert_allclose(control.cost_sum, [6.0, 10.0])
+    np.testing.assert_allclose(control.predicted_costs, [[0, 1, 2, 3], [1, 2, 3, 4]])
+    np.testing.assert_allclose(control.control_action, [[1.0], [1.0]])
+    np.testing.assert_allclose(safe.cost_sum, [-6.0, -2.0])
+    np.testing.assert_allclose(safe.predicted_costs, [[0, -1, -2, -3], [1, 0, -1, -2]])
+    np.testing.assert_allclose(safe.control_action, [[-1.0], [-1.0]])
+
+
 @pytest.mark.parametrize("aggregate", ["max", "mean"])
 def test_lookahead_samples_aggregate(aggregate):
     def step(x, a, k):  # noisy dynamics: several rollouts per env differ

@@ -29,6 +29,18 @@ def test_cost_split_by_who_acted_and_handovers():
     assert metrics["eval/safe_frac"] == 5 / 8
 
 
+def test_forced_hand_overs_count_steps_whose_own_predicted_cost_is_over_the_bound():
+    cost, use_safe, final = [[0, 0], [1, 0]], [[0, 1], [1, 1]], [0, 0]
+    step, final = _round(cost, use_safe, final)
+    step = step._replace(cost_now=np.array([[0.2, 0.7], [0.5, 0.4]], np.float32))
+    metrics = summarise([(step, final)], horizon=1, threshold=0.5, shield=True)
+    # Over the bound (strictly, as the hand-over rule): 0.7 only, 1 of 4 steps.
+    assert metrics["eval/shield/forced_frac"] == 0.25
+    assert "eval/shield/forced_frac" not in summarise(
+        [_round(cost, use_safe, [0, 0])], horizon=1, threshold=0.5, shield=True
+    )
+
+
 def test_no_shield_metrics_without_a_shield():
     cost, use_safe, final = [[0], [1]], [[0], [0]], [1]
     metrics = summarise([_round(cost, use_safe, final)], horizon=1, threshold=0.5, shield=False)

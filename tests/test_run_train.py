@@ -80,6 +80,7 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     assert [r["step"] for r in train] == [512, 1024, 1536, 2048]
     for key in ("shield/safe_frac", "lagrange/lambda", "perf/env_steps_per_s", "wm/loss"):
         assert all(key in r for r in train), key
+    assert all(0.0 <= r["shield/forced_frac"] <= 1.0 for r in train)
     trained = [r for r in train if r.get("train/updated")]
     assert trained and all(np.isfinite(r["wm/loss"]) for r in trained)
     assert any("episode/return" in r and "episode/cost" in r for r in train)
@@ -162,9 +163,10 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
     # of one step is the plain shield. A look-ahead threshold every prediction exceeds
     # (C_sum >= 0 > -1) always hands over: the safe actor's row; one that no prediction exceeds
     # never does: the control actor's row.
-    always, never = {"threshold": -1.0}, {"threshold": 1e9}
+    # A compare_safe row (both actors rolled out) compiles a second program.
+    always, never, paired = {"threshold": -1.0}, {"threshold": 1e9}, {"compare_safe": True}
     report = compare_modes.compare(
-        resume_runs[0], episodes=2, holds=(1,), lookaheads=(always, never)
+        resume_runs[0], episodes=2, holds=(1,), lookaheads=(always, never, paired)
     )
     assert report["env_step"] == 2048
     modes = report["modes"]
@@ -173,6 +175,7 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         "shield_hold1",
         "shield[threshold=-1]",
         "shield[threshold=1e+09]",
+        "shield[compare_safe=True]",
     }
     assert modes["control"]["eval/safe_frac"] == 0.0 and modes["safe"]["eval/safe_frac"] == 1.0
     assert 0.0 <= modes["shield"]["eval/safe_frac"] <= 1.0
@@ -194,6 +197,10 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
             assert row[key] == want[key], (variant, key)
     _, run, _, _ = diagnose.load(resume_runs[0])  # the same Run (train.build_run's)
     assert run.selectable_eval()._cache_size() == 1  # the training evals' program, every row
+    assert len(run._selectable) == 2  # but the compare_safe row's: its own graph
+    paired_row = modes["shield[compare_safe=True]"]
+    assert 0.0 <= paired_row["eval/safe_frac"] <= 1.0 and np.isfinite(paired_row["eval/return"])
+    assert 0.0 <= shield["eval/shield/forced_frac"] <= 1.0
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
 
