@@ -23,6 +23,9 @@
    steps × 6 iterations, 50 elites), batched over envs and jitted; `cem_unrolled_bf16` gives it
    the same treatment as `scan_unrolled_bf16` (H steps unrolled, bf16) for N in both `cem_n` and
    `unrolled_n`, so that its ratio to ours can be read like for like.
+4. `scan_compare_safe`, for N in `compare_safe_n`: our decision with `lookahead.compare_safe`
+   (beyond the paper), the safe actor rolled out beside the control actor in the same scan
+   (2N rollouts), its C_sum compared before a hand-over: what that option costs per decision.
 
 Latency per call is measured after compilation, median and 10–90 % spread over repeats; decisions/s
 is N divided by the median latency. Results are printed as a table and saved as JSON.
@@ -60,6 +63,7 @@ PRESETS = {
         unrolled_n=(1, 1024, 4096),
         in_loop_n=(1, 1024, 4096),
         in_loop=16,
+        compare_safe_n=(1, 1024),
         repeats=20,
         model="default",
     ),
@@ -74,6 +78,7 @@ PRESETS = {
         unrolled_n=(1,),
         in_loop_n=(1,),
         in_loop=4,
+        compare_safe_n=(1,),
         repeats=5,
         model="small",
     ),
@@ -152,16 +157,30 @@ def with_horizon(agent: Agent, horizon: int, **changes) -> Agent:
     return Agent(dataclasses.replace(agent.config, lookahead=look, **changes))
 
 
+def with_lookahead(agent: Agent, **changes) -> Agent:
+    """The same agent with LookaheadConfig `changes` (static)."""
+    look = dataclasses.replace(agent.config.lookahead, **changes)
+    return Agent(dataclasses.replace(agent.config, lookahead=look))
+
+
 def scan_decision(agent: Agent):
     """Jitted whole shield decision for latent[N]: look-ahead, safe action, switch."""
 
     def decide(state, latent, key):
         look_key, safe_key = jax.random.split(key)
+        bound = agent.config.lookahead.bound
+        if agent.config.lookahead.compare_safe:  # both actors in one scan, as Agent.act
+            result, safe_result = agent.lookahead_pair(state, latent, look_key)
+            return shield_lib.switch(
+                result.cost_sum,
+                bound,
+                result.control_action,
+                safe_result.control_action,
+                safe_result.cost_sum,
+            )
         result = agent.lookahead(state, latent, look_key)
         safe = agent.safe_action(state.safe_actor.params, latent, safe_key)
-        return shield_lib.switch(
-            result.cost_sum, agent.config.lookahead.bound, result.control_action, safe
-        )
+        return shield_lib.switch(result.cost_sum, bound, result.control_action, safe)
 
     return jax.jit(decide)
 
@@ -326,11 +345,16 @@ def run(args: dict) -> dict:
             | set(args["cem_n"])
             | set(args["unrolled_n"])
             | set(args["in_loop_n"])
+            | set(args["compare_safe_n"])
         ):
             latent = random_latent(agent, state, n, jax.random.fold_in(key, n))
             methods = {}
             if n in args["n"] and horizon in args["h"]:
                 methods["scan"] = Method(scan_decision(agent), args["repeats"])
+            if n in args["compare_safe_n"] and horizon in args["h"]:
+                # lookahead.compare_safe: the safe actor rolled out too (2N rollouts).
+                paired = with_lookahead(agent, compare_safe=True)
+                methods["scan_compare_safe"] = Method(scan_decision(paired), args["repeats"])
             if n in args["unrolled_n"] and horizon in args["h"]:
                 methods["scan_unrolled"] = Method(scan_decision(unrolled), args["repeats"])
                 bf16_decision = scan_decision(bf16)

@@ -231,6 +231,16 @@ def test_compare_safe_hands_over_only_to_a_safe_actor_predicted_no_costlier(agen
         np.testing.assert_allclose(selected, action, atol=1e-6)
     # The comparison went both ways over these draws, so both branches of the rule were seen.
     assert any(decisions) and not all(decisions)
+    # bench_lookahead's scan_compare_safe row times this decision: look-ahead pair and rule.
+    from experiments import bench_lookahead as bl
+
+    key = jax.random.key(9)
+    got_action, got_safe = bl.scan_decision(pair_agent)(s, latent, key)
+    control, safe = pair_agent.lookahead_pair(s, latent, jax.random.split(key)[0])
+    want = (control.cost_sum > look.bound) & (safe.cost_sum <= control.cost_sum)
+    np.testing.assert_array_equal(got_safe, want)
+    want_action = jnp.where(want[:, None], safe.control_action, control.control_action)
+    np.testing.assert_allclose(got_action, want_action, atol=1e-6)
 
 
 def test_lookahead_scan_equals_python_loop(agent, state, pieces):
