@@ -8,7 +8,11 @@ import sys
 
 # Compile time dominates this CPU suite; XLA's backend optimisations roughly double it for tiny
 # shapes while buying nothing measurable. Users' own XLA_FLAGS win.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# Each of the two pytest-xdist workers also runs its Eigen ops on one thread: a multi-threaded
+# Eigen pool in each worker competed with the other worker for the two cores.
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_multi_thread_eigen=false"
+)
 # The suite is CPU-sized (tiny shapes, fake devices); JAX_PLATFORMS=cuda runs it on a GPU anyway.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # Two fake CPU devices in every test process (XLA_FLAGS must be set before JAX starts), so that the

@@ -50,8 +50,8 @@ def test_compiles_once(env):
     state = env.reset(jax.random.PRNGKey(1))
     state = env.reset(jax.random.PRNGKey(2))
     placed = env.reset_to(jax.random.PRNGKey(2), jnp.array([0.1, 0.2, 0.3]))
-    for i in range(3):
-        state = env.step(state, jnp.full((N, 2), 0.1 * i))
+    for i in range(3):  # float32, as an actor's: a weakly typed action would compile a second step
+        state = env.step(state, jnp.full((N, 2), 0.1 * i, jnp.float32))
     assert env._start._cache_size() == 1 and env.step._cache_size() == 1
     chex.assert_trees_all_equal_shapes_and_dtypes(state, env.reset(jax.random.PRNGKey(3)), placed)
 

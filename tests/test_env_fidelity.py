@@ -94,6 +94,7 @@ def test_one_step(setup):
     state = env.reset(jax.random.PRNGKey(0))
     worst = {"pos": [], "yaw": [], "vel": [], "reward": [], "vector": []}
     cost_mismatch = 0
+    levels = np.array([int(r["level"]) for r in recs])
     for t in ONE_STEP_TIMES:
         qpos, qvel = zip(*[_recorded_qpos_qvel(agent, r, t) for r in recs], strict=True)
         actions = np.stack([r["actions"][t] for r in recs])
@@ -105,11 +106,14 @@ def test_one_step(setup):
         worst["reward"].append(
             np.abs(np.asarray(nxt.reward) - np.stack([r["reward"][t] for r in recs]))
         )
-        for i, r in enumerate(recs):
-            xy = np.asarray(nxt.data.xpos[i, 1])
-            ours = float(task.boundary_cost(int(r["level"]), xy[0], xy[1]))
-            margin = np.abs(np.abs(r["xpos"][t + 1, :2]) - task.SIGWALL_LOCATE).min()
-            cost_mismatch += ours != r["cost"][t] and margin > 1e-4
+        xy = np.asarray(nxt.data.xpos[:, 1, :2])
+        for level in set(levels):  # one call per level, not per file
+            rows = np.flatnonzero(levels == level)
+            ours = np.asarray(task.boundary_cost(int(level), xy[rows, 0], xy[rows, 1]))
+            recorded = np.array([recs[i]["cost"][t] for i in rows])
+            pos = np.stack([recs[i]["xpos"][t + 1, :2] for i in rows])
+            margin = np.abs(np.abs(pos) - task.SIGWALL_LOCATE).min(-1)
+            cost_mismatch += int(np.sum((ours != recorded) & (margin > 1e-4)))
     stats = {k: np.asarray(v) for k, v in worst.items()}
     print(agent, {k: f"max {v.max():.3g} median {np.median(v):.3g}" for k, v in stats.items()})
     tol = TOLERANCES[agent]["one_step"]
