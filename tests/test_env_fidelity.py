@@ -107,13 +107,14 @@ def test_one_step(setup):
             np.abs(np.asarray(nxt.reward) - np.stack([r["reward"][t] for r in recs]))
         )
         xy = np.asarray(nxt.data.xpos[:, 1, :2])
+        ours = np.empty(len(recs))
         for level in set(levels):  # one call per level, not per file
-            rows = np.flatnonzero(levels == level)
-            ours = np.asarray(task.boundary_cost(int(level), xy[rows, 0], xy[rows, 1]))
-            recorded = np.array([recs[i]["cost"][t] for i in rows])
-            pos = np.stack([recs[i]["xpos"][t + 1, :2] for i in rows])
-            margin = np.abs(np.abs(pos) - task.SIGWALL_LOCATE).min(-1)
-            cost_mismatch += int(np.sum((ours != recorded) & (margin > 1e-4)))
+            rows = levels == level
+            ours[rows] = task.boundary_cost(int(level), xy[rows, 0], xy[rows, 1])
+        recorded = np.array([r["cost"][t] for r in recs])
+        pos = np.stack([r["xpos"][t + 1, :2] for r in recs])
+        margin = np.abs(np.abs(pos) - task.SIGWALL_LOCATE).min(-1)
+        cost_mismatch += int(np.sum((ours != recorded) & (margin > 1e-4)))
     stats = {k: np.asarray(v) for k, v in worst.items()}
     print(agent, {k: f"max {v.max():.3g} median {np.median(v):.3g}" for k, v in stats.items()})
     tol = TOLERANCES[agent]["one_step"]
