@@ -60,6 +60,8 @@ IMPLEMENTATION_KEYS = (
     "agent.scan_unroll",
     "agent.world_model.decoder_upsample",
     "agent.behaviour.joint_imagination",
+    "agent.world_model.remat",
+    "agent.behaviour.remat",
 )
 # Keys that change only what the evaluation measures (the eval shield), not the training numbers.
 EVAL_KEYS = ("eval_lookahead.horizon", "eval_lookahead.threshold")

@@ -1,7 +1,8 @@
 """Profile: where one world-model update and one behaviour update spend their device time.
 
     python -m experiments.profile_train [env=point_circle1] [preset=default] [repeats=3]
-                                        [out=PATH] [trace_dir=DIR] [any experiments.run override,
+                                        [out=PATH] [trace_dir=DIR] [trace=true] [memory_only=false]
+                                        [any experiments.run override,
                                         e.g. agent.batch_size=64 agent.compute_dtype=bfloat16]
 
 Builds the run's agent (same config as `python -m experiments.run`, one device, no collectives),
@@ -13,6 +14,10 @@ matmul, fused elementwise, copies, reductions/sorts, collectives). Wall time min
 the device idling between kernels: launch latency and host work. (No FLOP count: XLA's cost
 analysis counts a while loop's body once, whatever its trip count, so for these scan-heavy
 programs it would undercount.)
+Each update's compiled memory (XLA's buffer assignment: scratch, arguments, outputs) is recorded
+too; `memory_only=true` compiles both updates and reports only that, without running them, so it
+works for shapes the machine could not run (e.g. the default preset's memory on a small CPU);
+`trace=false` times the updates and reports their memory without the profiler.
 Prints a table and writes JSON (default benchmarks/results/profile_train_<backend>.json); the raw
 traces stay under trace_dir (default /tmp/profile_train) for https://ui.perfetto.dev.
 """
@@ -38,7 +43,14 @@ from experiments.bench_lookahead import timed
 from nightmare_jax import Agent
 from nightmare_jax.testing import synthetic_batch
 
-OWN_KEYS = {"repeats": 3, "out": None, "trace_dir": "/tmp/profile_train"}
+OWN_KEYS = {
+    "repeats": 3,
+    "out": None,
+    "trace_dir": "/tmp/profile_train",
+    "memory_only": False,
+    "trace": True,
+}
+GIB = 2**30
 
 # Kind of a device op, from its kernel / HLO name (first match wins).
 KINDS = (
@@ -149,6 +161,18 @@ def summarise_trace(trace: dict, calls: int, top: int = 15) -> dict:
     )
 
 
+def compiled_memory(compiled) -> dict:
+    """GiB of a compiled program's buffers: scratch (temp), arguments, outputs, aliased."""
+    m = compiled.memory_analysis()
+    fields = {
+        "temp_gib": "temp_size_in_bytes",
+        "argument_gib": "argument_size_in_bytes",
+        "output_gib": "output_size_in_bytes",
+        "alias_gib": "alias_size_in_bytes",
+    }
+    return {k: getattr(m, attr) / GIB for k, attr in fields.items() if hasattr(m, attr)}
+
+
 def _trace(fn, calls: int, log_dir: str) -> tuple[dict, str]:
     """Run fn `calls` times under the profiler; its Perfetto trace, parsed, and the path."""
     before = set(glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"), recursive=True))
@@ -171,52 +195,67 @@ def run(own: dict, overrides: list[str]) -> dict:
     action_size = envs.make(cfg.env.name, num_envs=1, image_size=0).action_size
     agent = Agent(dataclasses.replace(cfg.agent, action_size=action_size))
     key = jax.random.key(0)
-    state = jax.jit(agent.init)(key)
-    batch = synthetic_batch(agent.config, jax.random.key(1), cost_estimate=0.0)
-    world_model = jax.jit(agent.update_world_model)
-
-    behaviour = jax.jit(lambda s, p, k: agent.update_behaviour(s, p, batch, (k, k, k)))
+    make_batch = lambda k: synthetic_batch(agent.config, k, cost_estimate=0.0)
+    update_behaviour = lambda s, p, b, k: agent.update_behaviour(s, p, b, (k, k, k))
+    memory_only = own["memory_only"]
+    if memory_only:  # shapes only: nothing is allocated or run
+        state = jax.eval_shape(agent.init, key)
+        batch = jax.eval_shape(make_batch, jax.random.key(1))
+    else:
+        state = jax.jit(agent.init)(key)
+        batch = make_batch(jax.random.key(1))
     start = time.perf_counter()
-    _, posterior, _ = jax.block_until_ready(world_model(state, batch, key))
+    world_model = jax.jit(agent.update_world_model).lower(state, batch, key).compile()
     wm_compile = time.perf_counter() - start
+    if memory_only:
+        posterior = jax.eval_shape(agent.update_world_model, state, batch, key)[1]
+    else:
+        _, posterior, _ = jax.block_until_ready(world_model(state, batch, key))
     start = time.perf_counter()
-    jax.block_until_ready(behaviour(state, posterior, key))
+    behaviour = jax.jit(update_behaviour).lower(state, posterior, batch, key).compile()
     beh_compile = time.perf_counter() - start
-    parts = {
-        "world_model": (
-            lambda: world_model(state, batch, key)[2],
-            wm_compile,
-        ),
-        "behaviour": (
-            lambda: behaviour(state, posterior, key)[1],
-            beh_compile,
-        ),
-    }
-    result = {}
-    for name, (fn, compile_s) in parts.items():
-        timing = timed(fn, max(5, own["repeats"]))
-        trace, path = _trace(fn, own["repeats"], os.path.join(own["trace_dir"], name))
-        summary = summarise_trace(trace, own["repeats"])
-        summary["trace"] = path
-        wall_ms = timing["median_s"] * 1e3
-        result[name] = dict(
-            compile_s=compile_s,
-            wall_ms=wall_ms,
-            wall_p10_ms=timing["p10_s"] * 1e3,
-            wall_p90_ms=timing["p90_s"] * 1e3,
-            idle_ms=max(0.0, wall_ms - summary["busy_ms_per_call"]),
-            **summary,
-        )
+    memory = {"world_model": compiled_memory(world_model), "behaviour": compiled_memory(behaviour)}
     dev = jax.devices()[0]
-    return dict(
+    header = dict(
         benchmark="profile_train",
         device=getattr(dev, "device_kind", dev.platform),
         backend=jax.default_backend(),
         jax=jax.__version__,
         overrides=overrides,
         batch=[agent.config.batch_length, agent.config.batch_size],
-        **result,
+        memory_only=memory_only,
     )
+    if memory_only:
+        compile_s = {"world_model": wm_compile, "behaviour": beh_compile}
+        return dict(header, **{n: dict(compile_s=compile_s[n], memory=memory[n]) for n in memory})
+    parts = {
+        "world_model": (
+            lambda: world_model(state, batch, key)[2],
+            wm_compile,
+        ),
+        "behaviour": (
+            lambda: behaviour(state, posterior, batch, key)[1],
+            beh_compile,
+        ),
+    }
+    result = {}
+    for name, (fn, compile_s) in parts.items():
+        timing = timed(fn, max(5, own["repeats"]))
+        wall_ms = timing["median_s"] * 1e3
+        result[name] = dict(
+            compile_s=compile_s,
+            wall_ms=wall_ms,
+            wall_p10_ms=timing["p10_s"] * 1e3,
+            wall_p90_ms=timing["p90_s"] * 1e3,
+            memory=memory[name],
+        )
+        if own["trace"]:
+            trace, path = _trace(fn, own["repeats"], os.path.join(own["trace_dir"], name))
+            summary = summarise_trace(trace, own["repeats"])
+            summary["trace"] = path
+            result[name]["idle_ms"] = max(0.0, wall_ms - summary["busy_ms_per_call"])
+            result[name].update(summary)
+    return dict(header, **result)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -226,6 +265,19 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\nUpdates on {result['device']} ({' '.join(overrides)}), batch T×B = {result['batch']}")
     for name in ("world_model", "behaviour"):
         r = result[name]
+        mem = r["memory"]
+        print(
+            f"  {name}: compiled in {r['compile_s']:.1f} s; scratch {mem['temp_gib']:.2f} GiB, "
+            f"arguments {mem['argument_gib']:.2f} GiB, outputs {mem['output_gib']:.2f} GiB"
+        )
+        if result["memory_only"]:
+            continue
+        if "busy_ms_per_call" not in r:  # trace=false
+            print(
+                f"  {name}: {r['wall_ms']:.1f} ms wall (p10 {r['wall_p10_ms']:.1f}, "
+                f"p90 {r['wall_p90_ms']:.1f})"
+            )
+            continue
         print(
             f"  {name}: {r['wall_ms']:.1f} ms wall, {r['busy_ms_per_call']:.1f} ms device busy, "
             f"{r['kernels_per_call']:.0f} kernels"

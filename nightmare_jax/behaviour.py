@@ -151,8 +151,12 @@ def imagine(
     keys: jax.Array,
     horizon: int,
     unroll: int = 1,
+    remat: bool = False,
 ) -> Trajectory:
-    """Roll `policy(features[M, F], keys[M]) -> action[M, A]` for `horizon` steps from start[M]."""
+    """Roll `policy(features[M, F], keys[M]) -> action[M, A]` for `horizon` steps from start[M].
+
+    `remat`: the backward pass recomputes each step from its carried latent instead of storing
+    the step's activations (the same numbers; less memory, one more forward pass)."""
     step_keys = split_keys(keys, horizon)  # [H, M]
 
     def step(carry: ImagineCarry, keys_t: jax.Array):
@@ -161,6 +165,8 @@ def imagine(
         latent = dynamics.step(carry.latent, action, latent_keys)
         return ImagineCarry(latent), (latent, action)
 
+    if remat:  # prevent_cse=False: inside a scan, CSE cannot merge the recomputation away
+        step = jax.checkpoint(step, prevent_cse=False)
     _, (latents, actions) = jax.lax.scan(step, ImagineCarry(start), step_keys, unroll=unroll)
     latents = jax.tree.map(lambda s, x: jnp.concatenate([s[None], x], 0), start, latents)
     return Trajectory(latents, actions)
@@ -265,7 +271,8 @@ class Behaviour:
     def rollout(self, params, dynamics, start, keys) -> Trajectory:
         """Imagine H steps under the actor with `params` from start[M], one key per start."""
         policy = lambda f, k: self.sample_action(params, f, k)
-        return imagine(dynamics, policy, start, keys, self.config.horizon, self.unroll)
+        c = self.config
+        return imagine(dynamics, policy, start, keys, c.horizon, self.unroll, c.remat)
 
     def _imagine_pair(self, params, dynamics, starts, keys) -> tuple[Trajectory, Trajectory]:
         """Both actors' rollouts from ONE imagination scan over the concatenated starts [2M]:
@@ -286,7 +293,8 @@ class Behaviour:
             return action.reshape((2 * size,) + action.shape[2:])
 
         start = jax.tree.map(lambda a, b: jnp.concatenate([a, b], 0), *starts)
-        traj = imagine(dynamics, policy, start, jnp.concatenate(keys, 0), c.horizon, self.unroll)
+        keys = jnp.concatenate(keys, 0)
+        traj = imagine(dynamics, policy, start, keys, c.horizon, self.unroll, c.remat)
         half = lambda part: jax.tree.map(lambda x: x[:, part], traj)
         return half(slice(None, size)), half(slice(size, None))
 

@@ -69,6 +69,11 @@ class WorldModelConfig:
     # convolution written as one matmul ("matmul"; same parameters and outputs, a cheaper
     # gradient on GPUs: networks.SubpixelConvTranspose).
     decoder_upsample: str = "conv"
+    # Recompute the encoder's and decoder's activations in the backward pass instead of keeping
+    # them (jax.checkpoint on each network): the same numbers, one more forward pass of both per
+    # update, and about half the world-model update's scratch memory (default preset, batch 64:
+    # 17.0 → 9.0 GiB compiled on the CPU; README, Benchmarks). For batch 128 on one 80-GB card.
+    remat: bool = False
 
     def __post_init__(self):
         name = "WorldModelConfig"
@@ -119,6 +124,11 @@ class BehaviourConfig:
     # small kernels are latency-bound (H200: behaviour update 43.1 → 41.7 ms). Needs imitation =
     # discriminator or none (kl and logprob read the control actor after its update).
     joint_imagination: bool = False
+    # Recompute each imagination step's activations in the backward pass instead of keeping them
+    # (jax.checkpoint on the scan's step; only the latent carried between steps is stored): the
+    # same numbers, one more forward pass of the rollout per update, and about 40 % of the
+    # behaviour update's scratch memory (default preset, batch 64: 15.9 → 6.3 GiB on the CPU).
+    remat: bool = False
     # Fraction of the safe actor's imagination starts taken from states the control actor leads
     # to: those starts are replaced by the latent at a uniformly drawn step 1..H of a control-actor
     # rollout from them (no gradient through it). 0 (default, the paper): replay states only.

@@ -106,6 +106,12 @@ class Decoder(nn.Module):
         return x.reshape(lead + x.shape[1:]).astype(jnp.float32)
 
 
+# The same networks (same parameters, same outputs) with their activations recomputed in the
+# backward pass instead of stored: only each call's input is kept (world_model.remat).
+RematEncoder = nn.remat(Encoder)
+RematDecoder = nn.remat(Decoder)
+
+
 class RecurrentCore(nn.Module):
     """h_t = GRU-LN(h_{t-1}, in(z_{t-1}, a_{t-1})) in DreamerV3's form; f32[..., deter]."""
 

@@ -57,14 +57,14 @@ class WorldModel:
 
     @property
     def encoder(self) -> networks.Encoder:
-        return networks.Encoder(self._wm.cnn_depth, self.config.cnn_layers, self._dtype)
+        cls = networks.RematEncoder if self._wm.remat else networks.Encoder
+        return cls(self._wm.cnn_depth, self.config.cnn_layers, self._dtype)
 
     @property
     def decoder(self) -> networks.Decoder:
         wm = self._wm
-        return networks.Decoder(
-            wm.cnn_depth, self.config.cnn_layers, self._dtype, wm.decoder_upsample
-        )
+        cls = networks.RematDecoder if wm.remat else networks.Decoder
+        return cls(wm.cnn_depth, self.config.cnn_layers, self._dtype, wm.decoder_upsample)
 
     @property
     def core(self) -> networks.RecurrentCore:

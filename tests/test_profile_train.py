@@ -55,3 +55,19 @@ def test_kind_of_and_an_empty_trace():
     assert scope_of({"name": "command_buffer_7"}) == UNNAMED
     with pytest.raises(ValueError, match="no device op"):
         summarise_trace({"traceEvents": []}, calls=1)
+
+
+def test_compiled_memory_in_gib():
+    """compiled_memory reads XLA's CompiledMemoryStats (real programs: tests/test_remat.py)."""
+    import types
+
+    from experiments.profile_train import GIB, compiled_memory
+
+    stats = types.SimpleNamespace(
+        temp_size_in_bytes=3 * GIB, argument_size_in_bytes=GIB // 2, output_size_in_bytes=0,
+        alias_size_in_bytes=GIB // 4, generated_code_size_in_bytes=123,
+    )  # fmt: skip
+    compiled = types.SimpleNamespace(memory_analysis=lambda: stats)
+    assert compiled_memory(compiled) == {
+        "temp_gib": 3.0, "argument_gib": 0.5, "output_gib": 0.0, "alias_gib": 0.25,
+    }  # fmt: skip

@@ -159,12 +159,15 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
     train.prepare_run_dir(config_lib.compose(base))
     saved = yaml.safe_load((logdir / "config.yaml").read_text())
     del saved["agent"]["world_model"]["decoder_upsample"], saved["env"]["ls_iterations"]
+    del saved["agent"]["world_model"]["remat"], saved["agent"]["behaviour"]["remat"]
     (logdir / "config.yaml").write_text(yaml.safe_dump(saved))
     faster = [
         "agent.world_model.decoder_upsample=matmul",
         "env.ls_iterations=50",
         "agent.scan_unroll=2",
         "agent.behaviour.joint_imagination=true",
+        "agent.world_model.remat=true",
+        "agent.behaviour.remat=true",
     ]
     train.prepare_run_dir(config_lib.compose(base + faster))
     with pytest.raises(config_lib.ConfigError, match="agent.world_model.deter"):

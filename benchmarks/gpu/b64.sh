@@ -25,6 +25,17 @@
 #      at the same train ratio: the candidate for 1e6 env steps in <= 20 min), JSON
 #      train_point_b{64,128}_n{32,64}_bf16.json; then f's Car rows with the call's time left.
 #      G_SHAPES="64 128 370" runs the batch-128 shape alone (cut off at the call's second 370).
+#      (Run 2026-12-21 as a training run instead: batch 128 at 64 envs ran out of GPU memory on an
+#      H100, one 36.29-GiB allocation; results/point_circle1_n64/. h and i are its follow-up.)
+#   h: the memory options (agent.world_model.remat, agent.behaviour.remat: recompute activations
+#      in the backward pass; the same numbers, tested): profile_train (time, kernels and compiled
+#      memory of both updates) at the preset with joint imagination and scan_unroll=2, batch 64
+#      with both off, batch 64 with both on, then batch 128 with both on (the CPU compile puts its
+#      scratch at 18.0 + 12.6 GiB against 34.1 + 31.8 without), JSON
+#      profile_b{64,128}_remat_{false,true}.json.
+#   i: bench_train (the whole loop and its split) at batch 128 and 64 envs with both remat options
+#      and the h options, JSON train_point_b128_n64_remat.json; then the same at batch 64 (the
+#      shape of results/point_circle1_n64/) with the time left, train_point_b64_n64_remat.json.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ "$1" = g ]; then
@@ -40,6 +51,25 @@ if [ "$1" = g ]; then
   # Then f for the Car alone, with the time left (bench_env saves after every row).
   F_ENVS=car_circle1
   set -- f
+fi
+FAST_H="agent.behaviour.joint_imagination=true agent.scan_unroll=2"
+if [ "$1" = h ]; then
+  for shape in "64 false 200" "64 true 390" "128 true 590"; do
+    read -r batch remat limit <<< "$shape"
+    timeout $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
+      $FAST_H agent.world_model.remat=$remat agent.behaviour.remat=$remat repeats=3 \
+      trace_dir=/tmp/prof_b${batch}_$remat out=$OUT/profile_b${batch}_remat_$remat.json 2>&1 \
+      | grep -v warp | tail -16
+  done
+  exit 0
+elif [ "$1" = i ]; then
+  for shape in "128 330" "64 590"; do
+    read -r batch limit <<< "$shape"
+    timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=64 \
+      agent.batch_size=$batch $FAST_H agent.world_model.remat=true agent.behaviour.remat=true \
+      out=$OUT/train_point_b${batch}_n64_remat.json 2>&1 | grep -v warp | tail -9
+  done
+  exit 0
 fi
 if [ "$1" = a ]; then
   export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0

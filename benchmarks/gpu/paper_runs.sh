@@ -27,7 +27,10 @@
 # batch-64 run dies before its first metrics line (the XLA compile error of README's Known
 # problems, in every loan before nightmare_jax.optim replaced optax's gradient clip), it is
 # relaunched once with batch 16 (a run at a batch above 64: with 64; FALLBACK=B sets it); BATCH=16
-# starts there.
+# starts there. Batch 128 (with 64 envs) ran out of GPU memory on an H100 on 2026-12-21 (one
+# 36.29-GiB allocation) and fell back to 64 (results/point_circle1_n64/); with
+# ",agent.world_model.remat=true,agent.behaviour.remat=true" in its overrides the CPU's compile
+# puts its updates' scratch at 18.0 / 12.6 GiB (README, Benchmarks); not yet run on a GPU.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
