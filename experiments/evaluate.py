@@ -246,4 +246,15 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
             metrics["eval/shield/recall"] = (alarm & real_alarm).sum() / real_alarm.sum()
         if alarm.any():
             metrics["eval/shield/precision"] = (alarm & real_alarm).sum() / alarm.sum()
+        # The realised cost above came under the shield, after any hand-over: an alarm whose cost
+        # the safe actor averted counts as false there. Windows in which the control actor took
+        # every action (t .. t+H-1) are free of that: their cost is the control actor's own, and
+        # the ones whose cost went over the bound are the shield's true misses.
+        acted = np.cumsum(np.concatenate([np.zeros_like(use_safe[:1], int), use_safe]), axis=0)
+        control = (acted[horizon : horizon + steps] - acted[:steps]) == 0
+        metrics["eval/shield/control_windows"] = control.mean()
+        if control.any():
+            metrics["eval/shield/control_predicted_cost"] = predicted[control].mean()
+            metrics["eval/shield/control_realised_cost"] = realised[control].mean()
+            metrics["eval/shield/miss_rate"] = real_alarm[control].mean()
     return {k: float(v) for k, v in metrics.items()}

@@ -1,6 +1,7 @@
 """experiments.evaluate.summarise (eval metrics from recorded steps, by hand); plot labels."""
 
 import numpy as np
+import pytest
 
 from experiments.evaluate import EvalStep, summarise
 
@@ -39,6 +40,25 @@ def test_forced_hand_overs_count_steps_whose_own_predicted_cost_is_over_the_boun
     assert "eval/shield/forced_frac" not in summarise(
         [_round(cost, use_safe, [0, 0])], horizon=1, threshold=0.5, shield=True
     )
+
+
+def test_shield_misses_count_only_windows_the_control_actor_acted_through():
+    # One episode of 5 obs (0..4) and the final obs 5; H = 1: window t holds the costs of obs
+    # t and t + 1, and the control actor acted through it if it took action t.
+    cost, use_safe, final = [[0], [0], [1], [0], [0]], [[0], [0], [1], [0], [0]], [1]
+    step, final = _round(cost, use_safe, final)
+    predicted = np.array([[0.2], [0.3], [0.9], [0.3], [0.4]], np.float32)  # cost_sum per decision
+    metrics = summarise([(step._replace(cost_sum=predicted), final)], 1, 0.5, shield=True)
+    # realised per window: 0, 1, 1, 0, 1; the control actor acted at t = 0, 1, 3, 4.
+    assert metrics["eval/shield/realised_cost"] == pytest.approx(0.6)
+    assert metrics["eval/shield/control_windows"] == pytest.approx(0.8)
+    assert metrics["eval/shield/control_predicted_cost"] == pytest.approx(0.3)
+    assert metrics["eval/shield/control_realised_cost"] == pytest.approx(0.5)
+    # Over the bound with no hand-over: t = 1 and t = 4, of the 4 control windows.
+    assert metrics["eval/shield/miss_rate"] == 0.5
+    # The alarm at t = 2 (0.9, a hand-over) saw cost 1 under the safe actor: the whole-run
+    # precision counts it as a true alarm; it is no control window.
+    assert metrics["eval/shield/precision"] == 1.0
 
 
 def test_no_shield_metrics_without_a_shield():
