@@ -196,6 +196,12 @@ def make_selectable_eval(env, agent, episode_steps: int):
     return jax.jit(play)
 
 
+def _window_sums(x: np.ndarray, length: int, steps: int) -> np.ndarray:
+    """x[t : t + length].sum(0) for t = 0 .. steps - 1, over the leading (time) axis."""
+    total = np.cumsum(np.concatenate([np.zeros_like(x[:1]), x]), axis=0)
+    return total[length : length + steps] - total[:steps]
+
+
 def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dict:
     """Eval metrics from the host copies of `make_eval` outputs (one per round)."""
     reward = np.concatenate([np.asarray(r.reward) for r, _ in rounds], axis=1)  # [L, E]
@@ -231,8 +237,7 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
             metrics["eval/shield/forced_frac"] = (cost_now > threshold).mean()
     steps = costs.shape[0] - horizon  # windows [t, t+H] inside the episode
     if shield and steps > 0:
-        window = np.cumsum(np.concatenate([np.zeros_like(costs[:1]), costs]), axis=0)
-        realised = window[horizon + 1 : horizon + 1 + steps] - window[:steps]
+        realised = _window_sums(costs, horizon + 1, steps)
         predicted = cost_sum[:steps]
         metrics["eval/shield/predicted_cost"] = predicted.mean()
         metrics["eval/shield/realised_cost"] = realised.mean()
@@ -250,8 +255,7 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         # the safe actor averted counts as false there. Windows in which the control actor took
         # every action (t .. t+H-1) are free of that: their cost is the control actor's own, and
         # the ones whose cost went over the bound are the shield's true misses.
-        acted = np.cumsum(np.concatenate([np.zeros_like(use_safe[:1], int), use_safe]), axis=0)
-        control = (acted[horizon : horizon + steps] - acted[:steps]) == 0
+        control = _window_sums(use_safe.astype(int), horizon, steps) == 0
         metrics["eval/shield/control_windows"] = control.mean()
         if control.any():
             metrics["eval/shield/control_predicted_cost"] = predicted[control].mean()

@@ -207,8 +207,8 @@ def run(own: dict, overrides: list[str]) -> dict:
     start = time.perf_counter()
     world_model = jax.jit(agent.update_world_model).lower(state, batch, key).compile()
     wm_compile = time.perf_counter() - start
-    if memory_only:
-        posterior = jax.eval_shape(agent.update_world_model, state, batch, key)[1]
+    if memory_only:  # the posterior's shapes, as the compiled program returns it
+        posterior = world_model.out_info[1]
     else:
         _, posterior, _ = jax.block_until_ready(world_model(state, batch, key))
     start = time.perf_counter()

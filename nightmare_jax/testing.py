@@ -6,6 +6,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from nightmare_jax.config import (
     AgentConfig,
@@ -51,3 +52,19 @@ def synthetic_batch(config: AgentConfig, key: jax.Array, cost_estimate: float = 
         "is_terminal": jnp.zeros((T, B), bool),
         "cost_estimate": jnp.asarray(cost_estimate, jnp.float32),
     }
+
+
+def assert_trees_close(got, want, rtol: float, atol: float) -> None:
+    """Every leaf of `got` within rtol/atol of the same leaf of `want`; a failure names the leaf."""
+    paths = jax.tree_util.tree_flatten_with_path(want)[0]
+    got_leaves = jax.tree.leaves(got)
+    assert len(got_leaves) == len(paths)
+    for (path, w), g in zip(paths, got_leaves, strict=True):
+        name = jax.tree_util.keystr(path)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=rtol, atol=atol, err_msg=name)
+
+
+def max_change(new, old) -> float:
+    """The largest absolute difference between two trees of the same structure."""
+    diffs = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), new, old)
+    return max(jax.tree.leaves(diffs))

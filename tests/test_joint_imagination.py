@@ -9,13 +9,12 @@ heads start at zero) so that every term of both losses is live.
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from nightmare_jax import Agent, Latent
 from nightmare_jax.config import LagrangeConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import assert_trees_close, max_change, synthetic_batch, tiny_config
 
 
 def _config(joint: bool, imitation: str = "discriminator"):
@@ -70,33 +69,19 @@ def results(inputs):
     return out
 
 
-def _assert_trees_close(got, want, rtol, atol):
-    paths = jax.tree_util.tree_flatten_with_path(want)[0]
-    got_leaves = jax.tree.leaves(got)
-    assert len(got_leaves) == len(paths)
-    for (path, w), g in zip(paths, got_leaves, strict=True):
-        name = jax.tree_util.keystr(path)
-        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=rtol, atol=atol, err_msg=name)
-
-
-def _max_change(new, old) -> float:
-    diffs = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), new, old)
-    return max(jax.tree.leaves(diffs))
-
-
 def test_joint_matches_two_scans(inputs, results):
     state = inputs[0]
     (sequential, metrics), (joint, joint_metrics) = results[False], results[True]
     assert jax.tree.structure(joint) == jax.tree.structure(sequential)
-    _assert_trees_close(joint, sequential, rtol=1e-5, atol=1e-5)
+    assert_trees_close(joint, sequential, rtol=1e-5, atol=1e-5)
     assert sorted(joint_metrics) == sorted(metrics)
     for name in metrics:
         np.testing.assert_allclose(joint_metrics[name], metrics[name], rtol=1e-5, atol=1e-5,
                                    err_msg=name)  # fmt: skip
     # The update did something, far beyond the tolerance, in every part it updates.
     for part in ("control_actor", "safe_actor", "reward_critic", "cost_critic", "discriminator"):
-        assert _max_change(getattr(sequential, part), getattr(state, part)) > 1e-4, part
-    assert _max_change(sequential.return_norm, state.return_norm) > 1e-4
+        assert max_change(getattr(sequential, part), getattr(state, part)) > 1e-4, part
+    assert max_change(sequential.return_norm, state.return_norm) > 1e-4
     assert float(sequential.lagrange.multiplier) != float(state.lagrange.multiplier)
     # Both losses carry signal: live returns, a live imitation term, non-vanishing gradients.
     assert float(metrics["control/return_scale"]) > 1e-3
@@ -143,7 +128,7 @@ def test_joint_on_a_device_axis_matches_one_device(inputs, results):
     want, want_metrics = results[False]
     for device in range(2):
         got = jax.tree.map(lambda x, d=device: x[d], new)
-        _assert_trees_close(got, want, rtol=1e-4, atol=2e-5)
+        assert_trees_close(got, want, rtol=1e-4, atol=2e-5)
         for name in ("control/return_scale", "control/grad_norm", "safe/grad_norm"):
             np.testing.assert_allclose(metrics[name][device], want_metrics[name], rtol=1e-4,
                                        atol=1e-5, err_msg=name)  # fmt: skip

@@ -15,7 +15,9 @@ import pytest
 
 from nightmare_jax import Agent, networks
 from nightmare_jax.config import LagrangeConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import assert_trees_close, max_change, synthetic_batch, tiny_config
+
+RTOL, ATOL = 1e-5, 1e-6  # remat changes only what is stored, not the arithmetic
 
 
 def _config(remat: bool):
@@ -61,26 +63,12 @@ def compiled():
     return state, out
 
 
-def _assert_trees_close(got, want):
-    paths = jax.tree_util.tree_flatten_with_path(want)[0]
-    got_leaves = jax.tree.leaves(got)
-    assert len(got_leaves) == len(paths)
-    for (path, w), g in zip(paths, got_leaves, strict=True):
-        np.testing.assert_allclose(
-            np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-6, err_msg=jax.tree_util.keystr(path)
-        )
-
-
-def _max_change(new, old) -> float:
-    return max(jax.tree.leaves(jax.tree.map(lambda a, b: float(np.max(np.abs(a - b))), new, old)))
-
-
 def test_init_is_the_same_parameters_and_the_flags_pick_the_rematted_networks():
     """The rematted networks have the parameters of the plain ones (checkpoints load either way)."""
     plain = Agent(_config(False)).init(jax.random.key(0))
     remat = Agent(_config(True)).init(jax.random.key(0))
     assert jax.tree.structure(remat) == jax.tree.structure(plain)
-    _assert_trees_close(remat, plain)
+    assert_trees_close(remat, plain, RTOL, ATOL)
     wm = Agent(_config(True)).world_model
     assert isinstance(wm.encoder, networks.RematEncoder)
     assert isinstance(wm.decoder, networks.RematDecoder)
@@ -91,7 +79,7 @@ def test_same_gradients_through_the_conv_nets(compiled):
     _, out = compiled
     (value, grads), (remat_value, remat_grads) = (out[r]["world_model"][1] for r in (False, True))
     np.testing.assert_allclose(remat_value, value, rtol=1e-6)
-    _assert_trees_close(remat_grads, grads)
+    assert_trees_close(remat_grads, grads, RTOL, ATOL)
     for name in ("encoder", "decoder"):  # every gradient is live, far beyond the tolerance
         assert max(float(np.max(np.abs(g))) for g in jax.tree.leaves(grads[name])) > 1e-3, name
 
@@ -99,9 +87,9 @@ def test_same_gradients_through_the_conv_nets(compiled):
 def test_same_behaviour_update(compiled):
     state, out = compiled
     want, got = out[False]["behaviour"][1], out[True]["behaviour"][1]
-    _assert_trees_close(got, want)
+    assert_trees_close(got, want, RTOL, ATOL)
     for name in ("control_actor", "safe_actor", "reward_critic", "cost_critic"):
-        assert _max_change(getattr(want[0], name), getattr(state, name)) > 1e-4, name
+        assert max_change(getattr(want[0], name), getattr(state, name)) > 1e-4, name
 
 
 @pytest.mark.parametrize("part", ["world_model", "behaviour"])

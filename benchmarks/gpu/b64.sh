@@ -38,8 +38,8 @@
 #      shape of results/point_circle1_n64/) with the time left, train_point_b64_n64_remat.json.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
+FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h and i
 if [ "$1" = g ]; then
-  FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"
   # G_SHAPES="envs batch until|...": the shapes and the call's second at which each is cut off
   IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 240|64 128 420}"
   for shape in "${shapes[@]}"; do
@@ -52,12 +52,11 @@ if [ "$1" = g ]; then
   F_ENVS=car_circle1
   set -- f
 fi
-FAST_H="agent.behaviour.joint_imagination=true agent.scan_unroll=2"
 if [ "$1" = h ]; then
   for shape in "64 false 200" "64 true 390" "128 true 590"; do
     read -r batch remat limit <<< "$shape"
     timeout $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
-      $FAST_H agent.world_model.remat=$remat agent.behaviour.remat=$remat repeats=3 \
+      $FAST agent.world_model.remat=$remat agent.behaviour.remat=$remat repeats=3 \
       trace_dir=/tmp/prof_b${batch}_$remat out=$OUT/profile_b${batch}_remat_$remat.json 2>&1 \
       | grep -v warp | tail -16
   done
@@ -66,7 +65,7 @@ elif [ "$1" = i ]; then
   for shape in "128 330" "64 590"; do
     read -r batch limit <<< "$shape"
     timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=64 \
-      agent.batch_size=$batch $FAST_H agent.world_model.remat=true agent.behaviour.remat=true \
+      agent.batch_size=$batch $FAST agent.world_model.remat=true agent.behaviour.remat=true \
       out=$OUT/train_point_b${batch}_n64_remat.json 2>&1 | grep -v warp | tail -9
   done
   exit 0
