@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only; no display on servers
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import EngFormatter  # noqa: E402
 
 from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
 
@@ -67,8 +68,9 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
 
 
 def finish_figure(fig, axes, title: str, out: str) -> str:
-    """Grid and legend on every axis, the title, then save the PNG to `out` and close."""
+    """Grid and legend on every axis, env steps as 200k / 1M, the title, then save and close."""
     for ax in axes:
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 1000000 -> 1M: ticks don't collide
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title)
