@@ -162,16 +162,28 @@ class WorldModel:
         keys: jax.Array | None,
     ) -> tuple[Latent, jax.Array, jax.Array]:
         """Posterior step: (s_t, posterior log-probs, prior log-probs); resets where is_first."""
+        latent, post = self._posterior_step(params, latent, prev_action, embed, is_first, keys)
+        return latent, post, self.prior_log_probs(params, latent.deter)
+
+    def _posterior_step(
+        self,
+        params: dict,
+        latent: Latent,
+        prev_action: jax.Array,
+        embed: jax.Array,
+        is_first: jax.Array,
+        keys: jax.Array | None,
+    ) -> tuple[Latent, jax.Array]:
+        """obs_step without the prior, which the recurrence does not need."""
         keep = jnp.logical_not(is_first)
         latent = mask_latent(latent, keep)
         prev_action = prev_action * keep[..., None].astype(prev_action.dtype)
         deter = self._recur(params, latent, prev_action)
-        prior = self.prior_log_probs(params, deter)
         logits = networks.apply(
             self.latent_head, params["posterior"], jnp.concatenate([deter, embed], -1)
         )
         post = dists.unimix_logits(logits, self._wm.unimix)
-        return Latent(deter, self._sample(post, keys)), post, prior
+        return Latent(deter, self._sample(post, keys)), post
 
     def observe(
         self,
@@ -190,14 +202,16 @@ class WorldModel:
             xs["keys"] = keys
 
         # The carry is the previous latent; x["action"] is the action that led to this step.
+        # Only the posterior is sequential: the prior p(z_t | h_t) is one batched call over all
+        # T steps after the scan (the same numbers as obs_step's, fewer kernels per step).
         def step(carry: Latent, x: dict):
-            latent, post, prior = self.obs_step(
+            latent, post = self._posterior_step(
                 params, carry, x["action"], x["embed"], x["is_first"], x.get("keys")
             )
-            return latent, (latent, post, prior)
+            return latent, (latent, post)
 
-        _, (posterior, post, prior) = jax.lax.scan(step, start, xs, unroll=self.config.scan_unroll)
-        return ObserveOutput(posterior, post, prior)
+        _, (posterior, post) = jax.lax.scan(step, start, xs, unroll=self.config.scan_unroll)
+        return ObserveOutput(posterior, post, self.prior_log_probs(params, posterior.deter))
 
     def imagine_with_actions(
         self, params: dict, latent: Latent, action: jax.Array, keys: jax.Array | None

@@ -36,9 +36,29 @@
 #   i: bench_train (the whole loop and its split) at batch 128 and 64 envs with both remat options
 #      and the h options, JSON train_point_b128_n64_remat.json; then the same at batch 64 (the
 #      shape of results/point_circle1_n64/) with the time left, train_point_b64_n64_remat.json.
+#   j: the sequential scans' share (after 2026-12-21's hoist of the prior out of the posterior
+#      scan: 265 → 213 primitives per step forward, 269 → 194 backward): profile_train with the
+#      h options at batch 64 × length 64 (the preset; compare with
+#      benchmarks/results/profile_b64_bf16_matmul_joint_unroll2_h200.json, 37.1 / 42.7 ms, on the
+#      same card kind only) and at 128 × 32 (the same replayed steps per update, so the same
+#      updates per env step and about the same memory, with half the posterior scan's steps),
+#      JSON profile_b{64,128}_t{64,32}.json; then bench_train at 128 × 32 with 128 envs (half the
+#      lockstep agent steps per env step) with the time left, train_point_b128_t32_n128.json.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h and i
+FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
+if [ "$1" = j ]; then
+  for shape in "64 64 170" "128 32 340"; do
+    read -r batch length limit <<< "$shape"
+    timeout $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
+      agent.batch_length=$length $FAST repeats=3 trace_dir=/tmp/prof_b${batch}_t$length \
+      out=$OUT/profile_b${batch}_t$length.json 2>&1 | grep -v warp | tail -16
+  done
+  timeout $((590 - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=128 \
+    agent.batch_size=128 agent.batch_length=32 $FAST out=$OUT/train_point_b128_t32_n128.json \
+    2>&1 | grep -v warp | tail -9
+  exit 0
+fi
 if [ "$1" = g ]; then
   # G_SHAPES="envs batch until|...": the shapes and the call's second at which each is cut off
   IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 240|64 128 420}"

@@ -1,0 +1,62 @@
+"""The posterior scan computes the prior after the scan, batched over all steps: the same numbers as
+stepping obs_step (which returns the prior at each step) and collecting its outputs."""
+
+import jax
+import numpy as np
+
+from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.world_model import ObserveOutput, WorldModel
+
+
+def _stepped_observe(wm: WorldModel):
+    """observe as a scan over obs_step, the prior inside the loop (the form before the hoist)."""
+
+    def observe(params, embed, action, is_first, keys, start=None):
+        def step(carry, x):
+            latent, post, prior = wm.obs_step(
+                params, carry, x["action"], x["embed"], x["is_first"], x["keys"]
+            )
+            return latent, (latent, post, prior)
+
+        xs = {"embed": embed, "action": action, "is_first": is_first, "keys": keys}
+        _, out = jax.lax.scan(step, wm.initial_latent(embed.shape[1:2]), xs)
+        return ObserveOutput(*out)
+
+    return observe
+
+
+def test_hoisted_prior_matches_stepped_obs_step():
+    cfg = tiny_config()
+    wm = WorldModel(cfg)
+    stepped = WorldModel(cfg)
+    object.__setattr__(stepped, "observe", _stepped_observe(stepped))  # frozen dataclass
+    params = wm.init(jax.random.key(0))
+    batch = synthetic_batch(cfg, jax.random.key(1))
+    batch["is_first"] = batch["is_first"].at[4, 1].set(True)  # a reset mid-sequence
+    T, B = batch["is_first"].shape
+    keys = jax.random.split(jax.random.key(2), T * B).reshape(T, B)
+
+    embed = wm.encode(params, batch["image"])
+    args = (params, embed, batch["action"], batch["is_first"], keys)
+    got, want = jax.jit(wm.observe)(*args), jax.jit(stepped.observe)(*args)
+    # The forward pass is the same ops on the same values: equal, prior included.
+    jax.tree.map(np.testing.assert_array_equal, got, want)
+    assert got.prior_log_probs.shape == (T, B, 4, 4)
+
+    def grad(model):
+        loss = lambda p: model.loss(p, batch, keys)
+        return jax.jit(jax.value_and_grad(loss, has_aux=True))(params)
+
+    (loss_got, (metrics_got, _)), grads_got = grad(wm)
+    (loss_want, (metrics_want, _)), grads_want = grad(stepped)
+    assert float(loss_got) == float(loss_want)
+    jax.tree.map(np.testing.assert_array_equal, metrics_got, metrics_want)
+    # Gradients: the prior head's weight gradient is one sum over T·B instead of T sums over B,
+    # so only the order of float additions differs: within 1e-5 of each leaf's largest entry
+    # (entries that are sums with cancellation differ by more than 1e-5 of themselves).
+    paths = jax.tree_util.tree_flatten_with_path(grads_want)[0]
+    for (path, want_leaf), got_leaf in zip(paths, jax.tree.leaves(grads_got), strict=True):
+        scale = 1.0 + float(np.max(np.abs(want_leaf)))
+        np.testing.assert_allclose(
+            got_leaf, want_leaf, rtol=0, atol=1e-5 * scale, err_msg=jax.tree_util.keystr(path)
+        )
