@@ -160,21 +160,9 @@ class WorldModel:
         embed: jax.Array,
         is_first: jax.Array,
         keys: jax.Array | None,
-    ) -> tuple[Latent, jax.Array, jax.Array]:
-        """Posterior step: (s_t, posterior log-probs, prior log-probs); resets where is_first."""
-        latent, post = self._posterior_step(params, latent, prev_action, embed, is_first, keys)
-        return latent, post, self.prior_log_probs(params, latent.deter)
-
-    def _posterior_step(
-        self,
-        params: dict,
-        latent: Latent,
-        prev_action: jax.Array,
-        embed: jax.Array,
-        is_first: jax.Array,
-        keys: jax.Array | None,
     ) -> tuple[Latent, jax.Array]:
-        """obs_step without the prior, which the recurrence does not need."""
+        """Posterior step: (s_t, posterior log-probs); resets where is_first. The prior
+        p(z_t | h_t) is `prior_log_probs(params, s_t.deter)`: the recurrence does not need it."""
         keep = jnp.logical_not(is_first)
         latent = mask_latent(latent, keep)
         prev_action = prev_action * keep[..., None].astype(prev_action.dtype)
@@ -203,9 +191,9 @@ class WorldModel:
 
         # The carry is the previous latent; x["action"] is the action that led to this step.
         # Only the posterior is sequential: the prior p(z_t | h_t) is one batched call over all
-        # T steps after the scan (the same numbers as obs_step's, fewer kernels per step).
+        # T steps after the scan (the same numbers as inside it, fewer kernels per step).
         def step(carry: Latent, x: dict):
-            latent, post = self._posterior_step(
+            latent, post = self.obs_step(
                 params, carry, x["action"], x["embed"], x["is_first"], x.get("keys")
             )
             return latent, (latent, post)

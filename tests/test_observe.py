@@ -1,5 +1,5 @@
 """The posterior scan computes the prior after the scan, batched over all steps: the same numbers as
-stepping obs_step (which returns the prior at each step) and collecting its outputs."""
+computing it at each step inside the scan, as observe did before."""
 
 import jax
 import numpy as np
@@ -9,14 +9,14 @@ from nightmare_jax.world_model import ObserveOutput, WorldModel
 
 
 def _stepped_observe(wm: WorldModel):
-    """observe as a scan over obs_step, the prior inside the loop (the form before the hoist)."""
+    """observe with the prior computed inside the loop at each step (the form before the hoist)."""
 
     def observe(params, embed, action, is_first, keys, start=None):
         def step(carry, x):
-            latent, post, prior = wm.obs_step(
+            latent, post = wm.obs_step(
                 params, carry, x["action"], x["embed"], x["is_first"], x["keys"]
             )
-            return latent, (latent, post, prior)
+            return latent, (latent, post, wm.prior_log_probs(params, latent.deter))
 
         xs = {"embed": embed, "action": action, "is_first": is_first, "keys": keys}
         _, out = jax.lax.scan(step, wm.initial_latent(embed.shape[1:2]), xs)
@@ -25,7 +25,7 @@ def _stepped_observe(wm: WorldModel):
     return observe
 
 
-def test_hoisted_prior_matches_stepped_obs_step():
+def test_hoisted_prior_matches_prior_inside_the_scan():
     cfg = tiny_config()
     wm = WorldModel(cfg)
     stepped = WorldModel(cfg)
