@@ -31,6 +31,15 @@
 # 36.29-GiB allocation) and fell back to 64 (results/point_circle1_n64/); with
 # ",agent.world_model.remat=true,agent.behaviour.remat=true" in its overrides the CPU's compile
 # puts its updates' scratch at 18.0 / 12.6 GiB (README, Benchmarks); not yet run on a GPU.
+# 64 envs at batch 64 ran car_circle1 at 602–625 env steps/s on an H200 (2026-12-21,
+# results/car_circle1_n64_h200/; 768k env steps in a 1,560-s time limit). The next candidate for
+# 1e6 env steps in one loan, untried on a GPU: 128 envs and 128 sequences of 32 steps (the same
+# replayed steps per update, so the same updates per env step and the same compiled memory as
+# 64 × 64 on the CPU's count, with half the posterior scan's sequential steps and half the
+# lockstep agent steps per env step):
+#   RUNS="point_circle1:shield:num_envs=128,agent.batch_length=32,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=50000" \
+#     BATCH=128 FALLBACK=128 POLL=570 bash benchmarks/gpu/paper_runs.sh start 1560
+# (FALLBACK=128: no relaunch at batch 64, which with length 32 would double the updates).
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
