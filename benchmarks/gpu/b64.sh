@@ -44,6 +44,8 @@
 #      updates per env step and about the same memory, with half the posterior scan's steps),
 #      JSON profile_b{64,128}_t{64,32}.json; then bench_train at 128 × 32 with 128 envs (half the
 #      lockstep agent steps per env step) with the time left, train_point_b128_t32_n128.json.
+#      (The CPU analogue of 128 × 32, 32 × 8 against 16 × 16, cost 2.1× and 3.0× the training
+#      cost in two seeds: results/cpu_small_ablation_length/.)
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j

@@ -39,7 +39,10 @@
 # lockstep agent steps per env step):
 #   RUNS="point_circle1:shield:num_envs=128,agent.batch_length=32,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=50000" \
 #     BATCH=128 FALLBACK=128 POLL=570 bash benchmarks/gpu/paper_runs.sh start 1560
-# (FALLBACK=128: no relaunch at batch 64, which with length 32 would double the updates).
+# (FALLBACK=128: no relaunch at batch 64, which with length 32 would double the updates). Its
+# CPU analogue (32 × 8 against 16 × 16) cost 2.1× and 3.0× the training cost in two seeds
+# (results/cpu_small_ablation_length/): a speed test with a likely price in safety. Without
+# that price, only the envs change: num_envs=128 at batch 64 × 64 (collection only).
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
