@@ -39,8 +39,10 @@ def test_hoisted_prior_matches_prior_inside_the_scan():
     embed = wm.encode(params, batch["image"])
     args = (params, embed, batch["action"], batch["is_first"], keys)
     got, want = jax.jit(wm.observe)(*args), jax.jit(stepped.observe)(*args)
-    # The forward pass is the same ops on the same values: equal, prior included.
-    jax.tree.map(np.testing.assert_array_equal, got, want)
+    # The forward pass is the same ops on the same values (equal on this CPU; the tolerance
+    # leaves room for a matmul kernel that sums in another order at another row count).
+    close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    jax.tree.map(close, got, want)
     assert got.prior_log_probs.shape == (T, B, 4, 4)
 
     def grad(model):
@@ -49,8 +51,8 @@ def test_hoisted_prior_matches_prior_inside_the_scan():
 
     (loss_got, (metrics_got, _)), grads_got = grad(wm)
     (loss_want, (metrics_want, _)), grads_want = grad(stepped)
-    assert float(loss_got) == float(loss_want)
-    jax.tree.map(np.testing.assert_array_equal, metrics_got, metrics_want)
+    close(loss_got, loss_want)
+    jax.tree.map(close, metrics_got, metrics_want)
     # Gradients: the prior head's weight gradient is one sum over T·B instead of T sums over B,
     # so only the order of float additions differs: within 1e-5 of each leaf's largest entry
     # (entries that are sums with cancellation differ by more than 1e-5 of themselves).
