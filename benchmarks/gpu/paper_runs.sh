@@ -42,7 +42,9 @@
 # (FALLBACK=128: no relaunch at batch 64, which with length 32 would double the updates). Its
 # CPU analogue (32 × 8 against 16 × 16) cost 2.1× and 3.0× the training cost in two seeds
 # (results/cpu_small_ablation_length/): a speed test with a likely price in safety. Without
-# that price, only the envs change: num_envs=128 at batch 64 × 64 (collection only).
+# that price, only the envs change: num_envs=128 at batch 64 × 64 (collection only); its CPU
+# analogue (32 envs against 16) cost 2.5× the training cost in one seed
+# (results/cpu_small_ablation_envs/).
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
