@@ -54,14 +54,22 @@ def synthetic_batch(config: AgentConfig, key: jax.Array, cost_estimate: float = 
     }
 
 
-def assert_trees_close(got, want, rtol: float, atol: float) -> None:
-    """Every leaf of `got` within rtol/atol of the same leaf of `want`; a failure names the leaf."""
+def assert_trees_close(
+    got, want, rtol: float, atol: float, atol_per_leaf_scale: bool = False
+) -> None:
+    """Every leaf of `got` within rtol/atol of the same leaf of `want`; a failure names the leaf.
+
+    atol_per_leaf_scale: the absolute tolerance of each leaf is atol · (1 + max|want leaf|), for
+    sums whose float rounding scales with the leaf's largest entry (e.g. gradients summed in
+    another order)."""
     paths = jax.tree_util.tree_flatten_with_path(want)[0]
     got_leaves = jax.tree.leaves(got)
     assert len(got_leaves) == len(paths)
     for (path, w), g in zip(paths, got_leaves, strict=True):
         name = jax.tree_util.keystr(path)
-        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=rtol, atol=atol, err_msg=name)
+        w = np.asarray(w)
+        tol = atol * (1.0 + float(np.max(np.abs(w)))) if atol_per_leaf_scale else atol
+        np.testing.assert_allclose(np.asarray(g), w, rtol=rtol, atol=tol, err_msg=name)
 
 
 def max_change(new, old) -> float:

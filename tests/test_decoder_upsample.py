@@ -7,6 +7,7 @@ import pytest
 
 from nightmare_jax import networks
 from nightmare_jax.config import AgentConfig, WorldModelConfig
+from nightmare_jax.testing import assert_trees_close
 
 
 @pytest.mark.parametrize("layers", [2, 4])
@@ -28,8 +29,8 @@ def test_same_parameters_outputs_and_gradients(layers):
         return lambda p: jnp.sum(jnp.sin(3 * module.apply(p, features)))
 
     g_conv, g_matmul = jax.grad(loss(conv))(params), jax.grad(loss(matmul))(params)
-    for a, b in zip(jax.tree.leaves(g_conv), jax.tree.leaves(g_matmul), strict=True):
-        np.testing.assert_allclose(b, a, atol=1e-5 * (1 + float(jnp.abs(a).max())))
+    # rtol=1e-7: np.testing.assert_allclose's default, as before.
+    assert_trees_close(g_matmul, g_conv, rtol=1e-7, atol=1e-5, atol_per_leaf_scale=True)
 
 
 def test_bias_and_every_tap_matter():

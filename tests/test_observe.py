@@ -4,7 +4,7 @@ computing it at each step inside the scan, as observe did before."""
 import jax
 import numpy as np
 
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import assert_trees_close, synthetic_batch, tiny_config
 from nightmare_jax.world_model import ObserveOutput, WorldModel
 
 
@@ -56,9 +56,4 @@ def test_hoisted_prior_matches_prior_inside_the_scan():
     # Gradients: the prior head's weight gradient is one sum over T·B instead of T sums over B,
     # so only the order of float additions differs: within 1e-5 of each leaf's largest entry
     # (entries that are sums with cancellation differ by more than 1e-5 of themselves).
-    paths = jax.tree_util.tree_flatten_with_path(grads_want)[0]
-    for (path, want_leaf), got_leaf in zip(paths, jax.tree.leaves(grads_got), strict=True):
-        scale = 1.0 + float(np.max(np.abs(want_leaf)))
-        np.testing.assert_allclose(
-            got_leaf, want_leaf, rtol=0, atol=1e-5 * scale, err_msg=jax.tree_util.keystr(path)
-        )
+    assert_trees_close(grads_got, grads_want, rtol=0, atol=1e-5, atol_per_leaf_scale=True)
