@@ -1,10 +1,13 @@
 """One checkpoint, three policies: the control actor alone, the safe actor alone, and the shield.
 
     python -m experiments.compare_modes RUN_DIR [--episodes 32] [--step N] [--hold K,...]
-                                        [--lookahead KEY=VALUE[,KEY=VALUE]] ... [--out PATH]
+                                        [--lookahead KEY=VALUE[,KEY=VALUE]] ...
+                                        [--actions mode|sample|both] [--out PATH]
 
 Loads the run's latest checkpoint (or the one at env step N) and evaluates its agent
-(deterministic actions, the same eval episodes and keys for every mode, so the rows are paired)
+(deterministic actions, the same eval episodes and keys for every mode, so the rows are paired;
+`--actions sample` samples every action as training does, and `--actions both` adds those rows,
+named `<row>+sample`, beside the deterministic ones)
 with `mode=control` (shield off), `mode=safe` (the safe actor always acts) and `mode=shield` (the
 full agent). This separates the shield's two halves: whether the look-ahead sees the danger (the
 shield row's precision/recall) and whether the safe actor it hands control to avoids it (safe vs
@@ -27,7 +30,8 @@ that row's own horizon and threshold. `per_step=true` states the threshold per p
 
 All rows run one compiled eval program (`evaluate.make_selectable_eval`: the mode, the latch and
 the hand-over bound are runtime values), plus one per other look-ahead horizon, samples or
-aggregate, so extra `--hold` and `--lookahead threshold=` rows cost episodes, not compiles.
+aggregate, so extra `--hold` and `--lookahead threshold=` rows cost episodes, not compiles;
+`--actions sample` or `both` compiles each program once more with sampled actions.
 """
 
 from __future__ import annotations
@@ -73,25 +77,44 @@ def lookahead_row(settings: dict) -> str:
     )
 
 
-def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), lookaheads=()) -> dict:
+ACTIONS = ("mode", "sample", "both")
+
+
+def compare(
+    run_dir: str,
+    episodes: int,
+    step: int | None = None,
+    holds=(),
+    lookaheads=(),
+    actions: str = "mode",
+) -> dict:
     """Eval metrics of a checkpoint of `run_dir` (default the latest) under each mode, each latch
     length in `holds` and each look-ahead variant in `lookaheads` (dicts of LookaheadConfig
-    fields, see `parse_lookahead`).
+    fields, see `parse_lookahead`): with each actor's mode (`actions="mode"`), with every action
+    sampled as training does (`"sample"`: rows named `<row>+sample`), or both, paired.
 
     Every row runs `Run.selected_eval`: one compiled program for the modes, the latches and
-    the thresholds, and one more per other horizon, samples or aggregate."""
+    the thresholds, and one more per other horizon, samples or aggregate, or action kind."""
+    if actions not in ACTIONS:
+        raise ValueError(f"compare_modes: actions must be one of {ACTIONS}, got {actions!r}")
     cfg, run, state, step = load(run_dir, step)
     cfg = dataclasses.replace(cfg, eval_episodes=episodes)
     base = run.eval_agent.config.lookahead  # the run's eval shield
-    rows_to_play = [(mode, base, Selection.of(mode, base.bound)) for mode in MODES]
-    for k in holds:
-        rows_to_play.append((f"shield_hold{k}", base, Selection.of("shield", base.bound, k)))
-    for settings in lookaheads:
-        look = dataclasses.replace(base, **settings)
-        rows_to_play.append((lookahead_row(settings), look, Selection.of("shield", look.bound)))
+    rows_to_play = []
+    for explore in {"mode": (False,), "sample": (True,), "both": (False, True)}[actions]:
+        tag = "+sample" if explore else ""
+        for mode in MODES:
+            rows_to_play.append((mode + tag, base, Selection.of(mode, base.bound), explore))
+        for k in holds:
+            selection = Selection.of("shield", base.bound, k)
+            rows_to_play.append((f"shield_hold{k}{tag}", base, selection, explore))
+        for settings in lookaheads:
+            look = dataclasses.replace(base, **settings)
+            selection = Selection.of("shield", look.bound)
+            rows_to_play.append((lookahead_row(settings) + tag, look, selection, explore))
     rows = {}
-    for name, look, selection in rows_to_play:
-        eval_fn = run.selected_eval(selection, look)
+    for name, look, selection, explore in rows_to_play:
+        eval_fn = run.selected_eval(selection, look, explore)
         # The shield's precision/recall metrics are computed only for the shield rows.
         policy = "shield" if name.startswith("shield") else "control"
         row_cfg = dataclasses.replace(cfg, policy=policy)
@@ -106,6 +129,7 @@ def compare(run_dir: str, episodes: int, step: int | None = None, holds=(), look
         run_dir=run_dir,
         env_step=int(step),
         episodes=episodes,
+        actions=actions,
         lookahead=dataclasses.asdict(base),
         modes=rows,
     )
@@ -125,6 +149,12 @@ def main(argv: list[str] | None = None) -> None:
         metavar="KEY=VALUE[,KEY=VALUE]",
         help="a shield row with these agent.lookahead settings (repeatable)",
     )
+    parser.add_argument(
+        "--actions",
+        choices=ACTIONS,
+        default="mode",
+        help="each actor's mode (default), every action sampled as in training, or both",
+    )
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     if args.episodes < 1:
@@ -139,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
         lookaheads = [parse_lookahead(text) for text in args.lookahead]
     except ValueError as error:
         raise SystemExit(f"compare_modes: {error}") from None
-    result = compare(args.run_dir, args.episodes, args.step, holds, lookaheads)
+    result = compare(args.run_dir, args.episodes, args.step, holds, lookaheads, args.actions)
     name = "compare_modes.json" if args.step is None else f"compare_modes_{args.step}.json"
     out = save_report(result, args.out or os.path.join(args.run_dir, name))
     width = max(14, *(len(mode) for mode in result["modes"]))

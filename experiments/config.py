@@ -64,7 +64,10 @@ IMPLEMENTATION_KEYS = (
     "agent.behaviour.remat",
 )
 # Keys that change only what the evaluation measures (the eval shield), not the training numbers.
-EVAL_KEYS = ("eval_lookahead.horizon", "eval_lookahead.threshold")
+EVAL_KEYS = ("eval_lookahead.horizon", "eval_lookahead.threshold", "eval_actions")
+# eval_actions: "mode" plays each actor's mode (deterministic); "sample" samples every action as
+# training does; "both" plays the mode (eval/*) and then the same episodes sampled (eval_sample/*).
+EVAL_ACTIONS = ("mode", "sample", "both")
 RESUMABLE_KEYS = HOST_KEYS + IMPLEMENTATION_KEYS + EVAL_KEYS
 
 
@@ -137,6 +140,7 @@ class RunConfig:
     eval_episodes: int = 8
     eval_envs: int = 8
     eval_lookahead: EvalLookaheadConfig = dataclasses.field(default_factory=EvalLookaheadConfig)
+    eval_actions: str = "mode"  # EVAL_ACTIONS: the eval's actions, mode / sample / both
     late_lookahead: LateLookaheadConfig = dataclasses.field(default_factory=LateLookaheadConfig)
     checkpoint_every: int = 50_000
     keep_checkpoints: int = 3
@@ -242,6 +246,11 @@ def _check_run(cfg: RunConfig) -> None:
         raise ConfigError(f"env.ls_iterations: must be >= 1, got {cfg.env.ls_iterations!r}")
     if cfg.policy not in POLICIES:
         raise ConfigError(f"policy: got {cfg.policy!r}; valid choices: {POLICIES}")
+    if cfg.eval_actions not in EVAL_ACTIONS:
+        raise ConfigError(
+            f"eval_actions: got {cfg.eval_actions!r}; valid choices: {EVAL_ACTIONS} (mode: each "
+            "actor's deterministic action; sample: sampled as in training; both: each eval twice)"
+        )
     positive = (
         "steps num_envs image_size action_repeat log_every eval_every eval_episodes eval_envs "
         "checkpoint_every keep_checkpoints replay_capacity video_steps"

@@ -1,11 +1,14 @@
 """Evaluation on separate envs: whole episodes with the run's policy, and how well the shield saw.
 
-Each round resets `eval_envs` envs and plays one whole episode with `explore=False`, as one jitted
-`lax.scan`. Besides episodic return and cost (the paper's numbers), it checks the shield: at every
-step t the look-ahead predicts C_sum = ĉ_t + ĉ_{t+1} + … + ĉ_{t+H}; the realised counterpart is the
-sum of the costs actually incurred over the same H+1 steps of the episode (steps whose window runs
-past the episode end are left out). The executed actions are the shield's, not the control actor's
-that the look-ahead imagined, so a good shield over-predicts where it then steers away.
+Each round resets `eval_envs` envs and plays one whole episode, as one jitted `lax.scan`, with each
+actor's mode (the default, `eval_actions=mode`) or with every action sampled as in training
+(`eval_actions=sample`; `both` plays each eval's episodes both ways, a second compiled program).
+Besides episodic return and cost (the paper's numbers), it checks the shield: at every step t the
+look-ahead predicts
+C_sum = ĉ_t + ĉ_{t+1} + … + ĉ_{t+H}; the realised counterpart is the sum of the costs actually
+incurred over the same H+1 steps of the episode (steps whose window runs past the episode end are
+left out). The executed actions are the shield's, not the control actor's that the look-ahead
+imagined, so a good shield over-predicts where it then steers away.
 """
 
 from __future__ import annotations
@@ -32,8 +35,11 @@ class EvalStep(NamedTuple):
     cost_now: jax.Array | None = None  # the cost head on s_t, C_sum's first term (shield rows)
 
 
-def play_episode(env, agent, agent_state, key, mode: str, episode_steps: int, record):
-    """One episode from a reset in each of env's N envs, deterministic actions (traceable).
+def play_episode(
+    env, agent, agent_state, key, mode: str, episode_steps: int, record, explore: bool = False
+):
+    """One episode from a reset in each of env's N envs (traceable): each actor's mode (in the
+    look-ahead too), or with `explore` every action sampled as training does.
 
     `record(env_state, prev_action, action, info, new_state)` gives what to keep of each step
     (prev_action: the action that led to env_state's obs, 0 at is_first; info: `Agent.act`'s,
@@ -58,7 +64,7 @@ def play_episode(env, agent, agent_state, key, mode: str, episode_steps: int, re
                 env_state.is_first,
                 key,
                 mode=mode,
-                explore=False,
+                explore=explore,
             )
         new = env.step(env_state, action)
         kept = record(env_state, prev, action, info, new)
@@ -161,10 +167,10 @@ class _SelectedPolicy:
     def act(self, state, carry, image, is_first, key, mode="shield", explore=False):
         del mode  # the selection's
         policy_carry, remaining = carry
+        sel = self.selection
         _, policy_carry, info = self.agent.act(
             state, policy_carry, image, is_first, key, mode="shield", explore=explore
         )
-        sel = self.selection
         alarm = shield_lib.hand_over(
             info["shield/cost_sum"], sel.bound, info.get("shield/safe_cost_sum")
         )
@@ -177,19 +183,21 @@ class _SelectedPolicy:
         return action, (policy_carry.replace(prev_action=action), remaining), info
 
 
-def make_selectable_eval(env, agent, episode_steps: int):
+def make_selectable_eval(env, agent, episode_steps: int, explore: bool = False):
     """Jitted `(agent_state, key, Selection) -> (EvalStep of [L, N] arrays, final cost f32[N])`:
     `make_eval`'s episodes under the policy the Selection names, one compiled program for all.
 
     The look-ahead and the safe action are computed at every step in every mode (as `Agent.act`
-    does), so the control and safe rows play exactly what `make_eval`'s modes play.
+    does), so the control and safe rows play exactly what `make_eval`'s modes play. `explore`
+    (static: another program) samples every action instead; the key, and so the resets, are the
+    same either way, so mode and sampled rows are paired.
     """
     record = _recorder(env)
 
     def play(agent_state, key, selection):
         policy = _SelectedPolicy(agent, selection)
         records, final = play_episode(
-            env, policy, agent_state, key, "shield", episode_steps, record
+            env, policy, agent_state, key, "shield", episode_steps, record, explore
         )
         return records, final.cost
 

@@ -157,8 +157,12 @@ def _first_bad(metrics: dict) -> str | None:
 
 
 # Keys that steer the host loop only; runs differing in nothing else share one built Run. The
-# host keys, less `eval_envs`, which sizes the eval env that a Run builds.
-HOST_ONLY_KEYS = tuple(k for k in config_lib.HOST_KEYS if k != "eval_envs")
+# host keys, less `eval_envs`, which sizes the eval env that a Run builds; and `eval_actions`,
+# which picks one of the Run's eval programs (`Run.eval_fn_for`).
+HOST_ONLY_KEYS = (
+    *(k for k in config_lib.HOST_KEYS if k != "eval_envs"),
+    "eval_actions",
+)
 
 
 class Run:
@@ -211,21 +215,36 @@ class Run:
             selection = evaluate_lib.Selection.of(cfg.policy, eval_cfg.lookahead.bound)
             self.eval_fn = self.selected_eval(selection)
 
-    def selected_eval(self, selection, lookahead: LookaheadConfig | None = None):
-        """`(agent_state, key)`: `selectable_eval(lookahead)` playing `selection`. Every caller
-        goes through here, so the program is always called alike and its one compile is shared."""
-        program = self.selectable_eval(lookahead)
+    def eval_fn_for(self, explore: bool):
+        """`(agent_state, key)`: the run's eval with each actor's mode, or (`explore`) with every
+        action sampled as in training: another program, compiled at its first call, on the same
+        episodes. A random-action run has one eval."""
+        if self.cfg.policy == "random" or not explore:
+            return self.eval_fn
+        selection = evaluate_lib.Selection.of(
+            self.cfg.policy, self.eval_agent.config.lookahead.bound
+        )
+        return self.selected_eval(selection, explore=True)
+
+    def selected_eval(
+        self, selection, lookahead: LookaheadConfig | None = None, explore: bool = False
+    ):
+        """`(agent_state, key)`: `selectable_eval(lookahead, explore)` playing `selection`. Every
+        caller goes through here, so the program is always called alike and its one compile is
+        shared."""
+        program = self.selectable_eval(lookahead, explore)
 
         def eval_fn(agent_state, key):
             return program(agent_state, key, selection)
 
         return eval_fn
 
-    def selectable_eval(self, lookahead: LookaheadConfig | None = None):
+    def selectable_eval(self, lookahead: LookaheadConfig | None = None, explore: bool = False):
         """`evaluate.make_selectable_eval` on the eval env: `(agent_state, key, Selection)`, for
         the eval agent with `lookahead`'s horizon, samples, aggregate and compare_safe (default:
-        the eval shield's). One program per such graph, compiled at its first call and kept: the
-        diagnostics' modes, latches and hand-over bounds all run it."""
+        the eval shield's), with each actor's mode or (`explore`) sampled actions. One program per
+        such graph, compiled at its first call and kept: the diagnostics' modes, latches and
+        hand-over bounds all run it."""
         look = lookahead or self.eval_agent.config.lookahead
         base = self.eval_agent.config
         graph = dataclasses.replace(
@@ -235,12 +254,12 @@ class Run:
             aggregate=look.aggregate,
             compare_safe=look.compare_safe,
         )
-        if graph not in self._selectable:
+        if (graph, explore) not in self._selectable:
             agent = Agent(dataclasses.replace(base, lookahead=graph))
-            self._selectable[graph] = evaluate_lib.make_selectable_eval(
-                self.eval_env, agent, self.cfg.episode_steps
+            self._selectable[graph, explore] = evaluate_lib.make_selectable_eval(
+                self.eval_env, agent, self.cfg.episode_steps, explore
             )
-        return self._selectable[graph]
+        return self._selectable[graph, explore]
 
     def _make_epoch(self, agent: Agent):
         return parallel.pmap(
@@ -310,6 +329,12 @@ class Run:
             shield=cfg.policy == "shield",
         )
         return metrics, outputs[0][0]
+
+
+def sample_metrics(metrics: dict) -> dict:
+    """An eval's metrics renamed eval/* -> eval_sample/*: the sampled-action eval that
+    `eval_actions=both` logs beside the mode's."""
+    return {"eval_sample/" + k.removeprefix("eval/"): v for k, v in metrics.items()}
 
 
 def eval_key(seed: int, step: int, round_index: int) -> jax.Array:
@@ -471,7 +496,13 @@ def train(cfg: config_lib.RunConfig) -> dict:
             last = step >= cfg.steps or timed_out
             if _crossed(before, step, cfg.eval_every) or last:
                 eval_start = time.perf_counter()
-                last_eval, recording = run.evaluate(cfg, state, step)
+                if cfg.eval_actions == "sample":
+                    last_eval, recording = run.evaluate(cfg, state, step, run.eval_fn_for(True))
+                else:
+                    last_eval, recording = run.evaluate(cfg, state, step)
+                if cfg.eval_actions == "both" and cfg.policy != "random":  # and sampled
+                    sampled, _ = run.evaluate(cfg, state, step, run.eval_fn_for(True))
+                    last_eval.update(sample_metrics(sampled))
                 last_eval["perf/eval_seconds"] = time.perf_counter() - eval_start
                 logger.write({"step": step, **last_eval})
             if _crossed(before, step, cfg.checkpoint_every) or last:
@@ -500,6 +531,8 @@ def summarise_run(
 
     `wall_seconds` sums the training epochs (collection and updates, compilation in the first);
     `elapsed_seconds` is the loop's wall clock with evals and checkpoints (default: `wall`).
+    `eval_actions` says which actions the evals took; with `both`, the sampled evals' means are
+    `eval_sample_{return,cost}_last10`.
     """
     records = read_metrics(cfg.logdir)
     evals = [r for r in records if r.get("eval/return") is not None]
@@ -520,8 +553,14 @@ def summarise_run(
         "train_cost_total": (
             train_lines[-1]["train/cost_rate"] * final_step if train_lines else None
         ),
+        "eval_actions": cfg.eval_actions,
         "final_eval": last_eval,
     }
+    sampled = [r for r in tail if r.get("eval_sample/return") is not None]
+    if sampled:  # eval_actions=both: the sampled-action evals of the same steps
+        for name in ("return", "cost"):
+            values = [r[f"eval_sample/{name}"] for r in sampled]
+            summary[f"eval_sample_{name}_last10"] = float(np.mean(values))
     with open(os.path.join(cfg.logdir, SUMMARY_FILE), "w") as f:
         json.dump(summary, f, indent=2)
     return summary

@@ -192,6 +192,36 @@ def test_eval_selection_plays_each_mode_as_act_does(agent, state, act):
         Selection.of("shield", hold=0)
 
 
+def test_eval_selection_plays_sampled_or_mode_actions(agent, state, act):
+    """The eval policy with `explore` (eval_actions=sample, compare_modes --actions) samples every
+    action as act does in training; without, it plays each actor's mode as act(explore=False)
+    does; on the same key, the two differ."""
+    from experiments.evaluate import Selection, _SelectedPolicy
+
+    def selected_act(s, selection, carry, image, is_first, key, explore):
+        return _SelectedPolicy(agent, selection).act(
+            s, carry, image, is_first, key, explore=explore
+        )
+
+    selected = jax.jit(selected_act, static_argnames="explore")
+    act_mode = jax.jit(functools.partial(agent.act, explore=False))
+    look = agent.config.lookahead
+    carry, image, is_first = agent.init_policy(N), _images(jax.random.key(3)), jnp.ones(N, bool)
+    latch, key = jnp.zeros((N,), jnp.int32), jax.random.key(4)
+    s = _with_cost_head(state, key=jax.random.key(5))
+    got = {}
+    for explore, reference in ((False, act_mode), (True, act)):
+        want, _, want_info = reference(s, carry, image, is_first, key)
+        selection = Selection.of("shield", look.bound)
+        action, _, info = selected(s, selection, (carry, latch), image, is_first, key, explore)
+        np.testing.assert_array_equal(action, want, err_msg=f"explore={explore}")
+        for name in ("shield/use_safe", "shield/cost_sum", "shield/control_action"):
+            np.testing.assert_array_equal(info[name], want_info[name], err_msg=name)
+        got[explore] = info
+    for name in ("shield/control_action", "shield/safe_action", "shield/cost_sum"):
+        assert not np.array_equal(got[False][name], got[True][name]), name
+
+
 def test_compare_safe_hands_over_only_to_a_safe_actor_predicted_no_costlier(agent, state):
     """lookahead.compare_safe (beyond the paper): one scan rolls out both actors; act hands over
     where C_sum > b_s and the safe actor's C_sum is no higher; both first actions are the ones

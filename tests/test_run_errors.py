@@ -173,7 +173,7 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
     with pytest.raises(config_lib.ConfigError, match="agent.world_model.deter"):
         train.prepare_run_dir(config_lib.compose(base + ["agent.world_model.deter=48"]))
     # The eval shield changes what is measured, not what is trained; a training schedule does.
-    eval_shield = ["eval_lookahead.horizon=32", "eval_lookahead.threshold=0.5"]
+    eval_shield = ["eval_lookahead.horizon=32", "eval_lookahead.threshold=0.5", "eval_actions=both"]
     train.prepare_run_dir(config_lib.compose(base + faster + eval_shield))
     late = ["late_lookahead.start=1000", "late_lookahead.horizon=32"]
     with pytest.raises(config_lib.ConfigError, match="late_lookahead.start: 0 -> 1000"):
@@ -188,6 +188,7 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
         (["late_lookahead.start=100"], "neither late_lookahead.horizon nor"),
         (["late_lookahead.threshold=0.5"], "late_lookahead.start is 0"),
         (["late_lookahead.start=-5", "late_lookahead.horizon=9"], "late_lookahead.start: must be"),
+        (["eval_actions=greedy"], "eval_actions: got 'greedy'; valid choices"),
     ],
 )
 def test_bad_lookahead_options_are_named(args, message):
