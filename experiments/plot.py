@@ -48,6 +48,7 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     """Write the return / cost curves of `run_dirs` to the PNG `out`; returns its path."""
     check_run_dirs(run_dirs)
     fig, (ax_return, ax_cost) = plt.subplots(1, 2, figsize=(11, 4))
+    any_sampled = False
     for index, run_dir in enumerate(run_dirs):
         records = read_metrics(run_dir)
         color = f"C{index % 10}"
@@ -59,12 +60,18 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
             steps, values = _series(records, f"eval/{key}")
             if steps:
                 ax.plot(steps, values, color=color, marker="o", markersize=3, label=label)
+            steps, values = _series(records, f"eval_sample/{key}")  # eval_actions=both
+            if steps:
+                sampled = f"{label}, sampled actions"
+                ax.plot(steps, values, color=color, marker="x", linestyle=":", label=sampled)
+                any_sampled = True
     ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
     ax_return.set(title="episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="episodic cost", xlabel="env steps", ylabel="cost")
-    return finish_figure(
-        fig, (ax_return, ax_cost), "eval (markers) and training episodes (faint)", out
-    )
+    title = "eval (markers) and training episodes (faint)"
+    if any_sampled:
+        title = "eval: actors' modes (o), sampled actions (x, dotted); training episodes (faint)"
+    return finish_figure(fig, (ax_return, ax_cost), title, out)
 
 
 def finish_figure(fig, axes, title: str, out: str) -> str:

@@ -76,3 +76,30 @@ def test_long_run_names_wrap_in_the_legend():
     lines = run_label(f"/tmp/runs/{long}").split("\n")
     assert len(lines) > 1 and all(len(line) <= LABEL_WIDTH for line in lines)
     assert "".join(lines).replace(" ", "") == long.replace(" ", "")
+
+
+def test_plot_draws_the_sampled_eval_beside_the_modes(tmp_path, monkeypatch):
+    """eval_actions=both: the curves add a dotted sampled-action line per run, titled so; a run
+    without eval_sample/* metrics keeps the plain figure."""
+    import json
+
+    from experiments import plot
+
+    drawn = {}
+
+    def capture(fig, axes, title, out):
+        drawn["title"], drawn["lines"] = title, [line.get_label() for line in axes[1].lines]
+        return out
+
+    monkeypatch.setattr(plot, "finish_figure", capture)
+    for name, sampled in (("both", True), ("mode", False)):
+        run_dir = tmp_path / name
+        run_dir.mkdir()
+        lines = [{"step": 10, "eval/return": 1.0, "eval/cost": 2.0}]
+        if sampled:
+            lines[0].update({"eval_sample/return": 3.0, "eval_sample/cost": 0.0})
+        (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+        plot.plot_runs([str(run_dir)], str(tmp_path / f"{name}.png"))
+        labels = [label for label in drawn["lines"] if "sampled actions" in label]
+        assert labels == ([f"{name}, sampled actions"] if sampled else []), name
+        assert ("sampled" in drawn["title"]) == sampled

@@ -45,6 +45,15 @@
 # that price, only the envs change: num_envs=128 at batch 64 × 64 (collection only); its CPU
 # analogue (32 envs against 16) cost 2.5× the training cost in one seed
 # (results/cpu_small_ablation_envs/).
+# The first full 1e6-env-step run (2026-12-21, results/point_circle1_1e6_h200/, one H200, first
+# start; 1,614 s of the loan's 1,800 held, 145 s of it the machine's start before the first call):
+#   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=1" \
+#     BATCH=64 FALLBACK=64 POLL=562 bash benchmarks/gpu/paper_runs.sh start 1640
+#   # then `poll 565` and `finish 460`: 1,003,520 env steps in 1,331 s of epochs (837 env steps/s),
+#   # 1,400 s with evals. On an H100 (690 env steps/s) the same run needs ≈ 1,600 s: it does not
+#   # fit one loan after the start. Add eval_actions=both to a next run's overrides: its evals then
+#   # also play the same episodes with sampled actions (eval_sample/*; a second eval program, ≈ 40 s
+#   # more compilation), which that run's last evals suggest differ from the mode's.
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
