@@ -549,6 +549,7 @@ def summarise_run(
         "device": f"{jax.device_count()}x {jax.devices()[0].device_kind}",
         "eval_return_last10": float(np.mean([r["eval/return"] for r in tail])) if tail else None,
         "eval_cost_last10": float(np.mean([r["eval/cost"] for r in tail])) if tail else None,
+        "eval_last10_evals": len(tail),  # how many evals those two means are over
         "train_cost_rate": train_lines[-1]["train/cost_rate"] if train_lines else None,
         "train_cost_total": (
             train_lines[-1]["train/cost_rate"] * final_step if train_lines else None

@@ -103,6 +103,84 @@ def test_nan_stops_run_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
     assert len(records) == 3 and '"wm/loss": null' in records[-1]
 
 
+class _SampledRun(_StubRun):
+    """A stub Run whose sampled-action eval (`eval_fn_for(True)`) scores otherwise."""
+
+    def eval_fn_for(self, explore):
+        return "sampled" if explore else None
+
+    def evaluate(self, cfg, state, step, eval_fn=None):
+        if eval_fn == "sampled":
+            return {"eval/return": 3.0, "eval/cost": 5.0}, None
+        return super().evaluate(cfg, state, step)
+
+
+@pytest.mark.parametrize("actions", ["both", "sample"])
+def test_eval_actions_choose_what_each_eval_plays(tmp_path, monkeypatch, actions):
+    """eval_actions=both logs the sampled eval beside the mode's (eval_sample/*) and summarises
+    it; =sample makes the sampled one the eval."""
+    import json
+
+    from experiments import config, train
+
+    monkeypatch.setattr(train, "build_run", _SampledRun)
+    monkeypatch.setattr(train, "write_artifacts", lambda *a: None)
+    args = ["env=point_circle1", "preset=debug", "steps=200", "eval_every=100"]
+    summary = train.train(config.compose([*args, f"logdir={tmp_path}", f"eval_actions={actions}"]))
+    evals = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
+    evals = [r for r in evals if "eval/return" in r]
+    assert [r["step"] for r in evals] == [100, 200]
+    assert summary["eval_actions"] == actions
+    assert summary["eval_last10_evals"] == 1  # the eval at 200 alone is at >= 90 % of 200
+    if actions == "both":
+        for r in evals:
+            assert (r["eval/return"], r["eval_sample/return"], r["eval_sample/cost"]) == (1, 3, 5)
+        assert summary["eval_sample_return_last10"] == 3.0
+        assert summary["eval_sample_cost_last10"] == 5.0
+    else:
+        assert all(r["eval/return"] == 3.0 and "eval_sample/return" not in r for r in evals)
+        assert "eval_sample_return_last10" not in summary
+
+
+def test_compare_modes_plays_sampled_rows(monkeypatch):
+    """compare_modes --actions: the rows (`<row>+sample` for sampled actions) and which eval
+    each plays, on a stub Run (the sampled program itself: test_run_train.py)."""
+    import types
+
+    from experiments import compare_modes, config
+
+    cfg = config.compose(["env=point_circle1", "preset=debug", "logdir=/tmp/unused"])
+    played = []
+
+    class Run:
+        eval_agent = types.SimpleNamespace(config=cfg.agent)
+
+        def selected_eval(self, selection, look, explore=False):
+            return (int(selection.mode), int(selection.hold), look.horizon, explore)
+
+        def evaluate(self, row_cfg, state, step, eval_fn, look):
+            played.append(eval_fn)
+            mode, hold, horizon, explore = eval_fn
+            return {"eval/return": 10.0 * explore + mode, "eval/cost": float(hold)}, None
+
+    monkeypatch.setattr(compare_modes, "load", lambda run_dir, step: (cfg, Run(), None, 7))
+    report = compare_modes.compare("x", episodes=2, holds=(3,), actions="both")
+    rows = report["modes"]
+    assert report["actions"] == "both" and report["env_step"] == 7
+    assert list(rows) == [
+        *compare_modes.MODES,
+        "shield_hold3",
+        *(row + "+sample" for row in (*compare_modes.MODES, "shield_hold3")),
+    ]
+    assert rows["safe"]["eval/return"] == 2.0 and rows["safe+sample"]["eval/return"] == 12.0
+    assert rows["shield_hold3+sample"]["eval/cost"] == 3.0
+    assert [explore for *_, explore in played] == [False] * 4 + [True] * 4
+    report = compare_modes.compare("x", episodes=2, actions="sample")
+    assert list(report["modes"]) == [m + "+sample" for m in compare_modes.MODES]
+    with pytest.raises(ValueError, match="actions must be one of"):
+        compare_modes.compare("x", episodes=2, actions="noisy")
+
+
 def test_run_saved_before_a_new_field_resumes_with_its_default(tmp_path):
     """config.yaml written before `agent.discriminator.objective` existed: resumes with "prob",
     refuses "log" (the old run did not use it). No compilation: only the run-dir check."""

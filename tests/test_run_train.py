@@ -195,25 +195,38 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         assert row["eval/safe_frac"] == want["eval/safe_frac"], variant
         for key in ("eval/return", "eval/cost"):
             assert row[key] == want[key], (variant, key)
-    # Sampled actions (--actions both): the same episodes in a second program, rows named
-    # +sample; the mode rows as before.
-    both = compare_modes.compare(resume_runs[0], episodes=2, actions="both")
-    assert both["actions"] == "both"
-    assert set(both["modes"]) == {m + tag for m in compare_modes.MODES for tag in ("", "+sample")}
-    for mode in compare_modes.MODES:
-        assert both["modes"][mode] == modes[mode], mode
-    sampled = both["modes"]["shield+sample"]
-    assert sampled["eval/return"] != shield["eval/return"] and sampled["eval/cost"] >= 0.0
-    assert both["modes"]["safe+sample"]["eval/safe_frac"] == 1.0
     _, run, _, _ = diagnose.load(resume_runs[0])  # the same Run (train.build_run's)
     assert run.selectable_eval()._cache_size() == 1  # the training evals' program, every row
-    # but the compare_safe row's (its own graph) and the sampled rows' (explore is static)
-    assert len(run._selectable) == 3 and run.selectable_eval(explore=True)._cache_size() == 1
+    mode_programs = [graph for graph, explore in run._selectable if not explore]
+    assert len(mode_programs) == 2  # but the compare_safe row's: its own graph
     paired_row = modes["shield[compare_safe=True]"]
     assert 0.0 <= paired_row["eval/safe_frac"] <= 1.0 and np.isfinite(paired_row["eval/return"])
     assert 0.0 <= shield["eval/shield/forced_frac"] <= 1.0
     with pytest.raises(SystemExit, match="has no step 7"):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
+
+
+def test_sampled_eval_program_samples_the_actions(resume_runs):
+    """eval_actions=sample / compare_modes --actions: the Run's sampled-action eval program draws
+    the actors' truncated normals (erf_inv, the inverse-CDF sampler), the mode's draws none.
+    Lowered only (tracing, not compiling: the suite's time); compare_modes' rows are
+    test_compare_modes_plays_sampled_rows's (test_run_errors.py)."""
+    import jax
+
+    from experiments import diagnose
+    from experiments import evaluate as evaluate_lib
+
+    _, run, _, _ = diagnose.load(resume_runs[0])
+    agent_state = jax.eval_shape(run.eval_agent.init, jax.random.key(0))
+    selection = evaluate_lib.Selection.of("shield")
+    texts = {
+        explore: run.selectable_eval(explore=explore)
+        .lower(agent_state, jax.random.key(1), selection)
+        .as_text()
+        for explore in (False, True)
+    }
+    assert "erf_inv" in texts[True] and "erf_inv" not in texts[False]
+    assert run.eval_fn_for(False) is run.eval_fn
 
 
 def test_compare_modes_lookahead_settings_are_checked():
@@ -253,28 +266,19 @@ def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
     from experiments import config, train
 
     # A copy of the finished 2048-step run asked for 4096 more with a time limit that the first
-    # epoch already crosses: it stops there with everything a finished run writes. It resumes
-    # with eval_actions=both (an eval key; the same built Run and eval program): its eval logs
-    # the sampled-action eval of the same episodes beside the mode's.
+    # epoch already crosses: it stops there with everything a finished run writes.
     logdir = str(tmp_path / "timed")
     shutil.copytree(resume_runs[0], logdir)
     before = json.load(open(os.path.join(logdir, "summary.json")))
     args = [*DEBUG, f"logdir={logdir}", "video=false"]
-    summary = train.train(
-        config.compose([*args, "steps=6144", "time_limit=1e-6", "eval_actions=both"])
-    )
+    summary = train.train(config.compose([*args, "steps=6144", "time_limit=1e-6"]))
     # Both clocks carry over from the checkpoint the resume started at.
     assert summary["elapsed_seconds"] > before["elapsed_seconds"]
     assert summary["wall_seconds"] > before["wall_seconds"]
     records = _records(logdir)
     stopped = max(r["step"] for r in records)
     assert 2048 < stopped < 6144 and summary["env_steps"] == stopped
-    (last,) = [r for r in records if r["step"] == stopped and "eval/return" in r]
-    assert np.isfinite(last["eval_sample/return"]) and last["eval_sample/cost"] >= 0.0
-    assert last["eval_sample/return"] != last["eval/return"]
-    assert summary["eval_actions"] == "both"
-    assert summary["eval_sample_return_last10"] == last["eval_sample/return"]
-    assert before["eval_actions"] == "mode" and "eval_sample_cost_last10" not in before
+    assert any(r["step"] == stopped and "eval/return" in r for r in records)
     ckpt = train.checkpoint_lib.Checkpointer(os.path.join(logdir, "checkpoints"), keep=3)
     assert ckpt.latest_step() == stopped
     ckpt.close()

@@ -10,7 +10,9 @@
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
 #   bash benchmarks/gpu/paper_runs.sh probe [WAIT]     then compare_modes and probe_safety on each
-#                                                      run's final checkpoint (JSON to $OUT/<name>/)
+#                                                      run's final checkpoint (JSON to $OUT/<name>/;
+#                                                      CM_ARGS="--actions both" adds compare_modes'
+#                                                      sampled-action rows)
 # Every phase leaves each run's metrics.jsonl under $OUT/<name>/ (env_policy[_overrides], with
 # '.', '=' and ',' turned into '-', '_' and '-'), so a machine taken back mid-way still leaves the
 # curve up to the last call. Settings beyond the preset (recorded in each run's config.yaml):
@@ -124,7 +126,7 @@ case $1 in
     for spec in $RUNS; do
       name=$(name_of "$spec"); run=$(cat $ROOT/$name.current); mkdir -p $OUT/$name
       timeout $(((limit - SECONDS) / 2)) python -m experiments.compare_modes $ROOT/$run \
-        --episodes 16 --out $OUT/$name/compare_modes.json 2>&1 | grep -v warp | tail -8
+        --episodes 16 $CM_ARGS --out $OUT/$name/compare_modes.json 2>&1 | grep -v warp | tail -14
       timeout $((limit - SECONDS)) python -m experiments.probe_safety $ROOT/$run \
         --modes safe,control --out $OUT/$name/probe_safety.json 2>&1 | grep -v warp | tail -12
     done ;;
