@@ -4,11 +4,10 @@ Each round resets `eval_envs` envs and plays one whole episode, as one jitted `l
 actor's mode (the default, `eval_actions=mode`) or with every action sampled as in training
 (`eval_actions=sample`; `both` plays each eval's episodes both ways, a second compiled program).
 Besides episodic return and cost (the paper's numbers), it checks the shield: at every step t the
-look-ahead predicts
-C_sum = ĉ_t + ĉ_{t+1} + … + ĉ_{t+H}; the realised counterpart is the sum of the costs actually
-incurred over the same H+1 steps of the episode (steps whose window runs past the episode end are
-left out). The executed actions are the shield's, not the control actor's that the look-ahead
-imagined, so a good shield over-predicts where it then steers away.
+look-ahead predicts C_sum = ĉ_t + ĉ_{t+1} + … + ĉ_{t+H}; the realised counterpart is the sum of
+the costs actually incurred over the same H+1 steps of the episode (steps whose window runs past
+the episode end are left out). The executed actions are the shield's, not the control actor's
+that the look-ahead imagined, so a good shield over-predicts where it then steers away.
 """
 
 from __future__ import annotations
@@ -167,10 +166,10 @@ class _SelectedPolicy:
     def act(self, state, carry, image, is_first, key, mode="shield", explore=False):
         del mode  # the selection's
         policy_carry, remaining = carry
-        sel = self.selection
         _, policy_carry, info = self.agent.act(
             state, policy_carry, image, is_first, key, mode="shield", explore=explore
         )
+        sel = self.selection
         alarm = shield_lib.hand_over(
             info["shield/cost_sum"], sel.bound, info.get("shield/safe_cost_sum")
         )
