@@ -3,6 +3,11 @@
 Plots eval return and eval episode cost against env steps for every run given (overlaid, labelled
 by run directory), with the cost budget as a dashed line. Training-episode curves are drawn faintly
 behind when a run has them. Works on finished and running runs alike (it only reads metrics.jsonl).
+
+`--diagnostics` draws what the shield and the safe actor did instead (default out:
+RUN_DIR/diagnostics.png): the share of training steps the safe actor acted, the look-ahead's
+predicted cost C_sum per decision, λ_p, and the discriminator's accuracy (0.5: the safe actor's
+actions pass for the control actor's).
 """
 
 from __future__ import annotations
@@ -74,12 +79,47 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     return finish_figure(fig, (ax_return, ax_cost), title, out)
 
 
+# (metrics key, panel title, log scale): what the shield and the safe actor did, per epoch line
+DIAGNOSTICS = (
+    ("shield/safe_frac", "safe actor's share of training steps", False),
+    ("shield/cost_sum", "look-ahead C_sum per decision (control actor)", False),
+    ("lagrange/lambda", "λ_p", True),
+    ("disc/accuracy", "discriminator accuracy (0.5: imitated)", False),
+)
+
+
+def plot_diagnostics(run_dirs: list[str], out: str) -> str:
+    """Write the DIAGNOSTICS panels of `run_dirs` (overlaid) to the PNG `out`; returns its path.
+    A run without one of the metrics leaves that panel without its line."""
+    check_run_dirs(run_dirs)
+    fig, axes = plt.subplots(1, len(DIAGNOSTICS), figsize=(4.2 * len(DIAGNOSTICS), 3.6))
+    for index, run_dir in enumerate(run_dirs):
+        records = read_metrics(run_dir)
+        for ax, (key, _, _) in zip(axes, DIAGNOSTICS, strict=True):
+            # Epoch lines before the first update carry zeros for the agent's metrics.
+            lines = [r for r in records if r.get("train/updates", 1) > 0]
+            steps, values = _series(lines, key)
+            if steps:
+                ax.plot(
+                    steps, values, color=f"C{index % 10}", linewidth=1, label=run_label(run_dir)
+                )
+    for ax, (_, title, log) in zip(axes, DIAGNOSTICS, strict=True):
+        ax.set(title=title, xlabel="env steps")
+        if log and ax.lines:
+            values = [y for line in ax.lines for y in line.get_ydata()]
+            # λ_p may sit at 0 (λ_min = 0): linear near it, logarithmic above 1e-3
+            scale = ("log", {}) if min(values) > 0 else ("symlog", {"linthresh": 1e-3})
+            ax.set_yscale(scale[0], **scale[1])
+    return finish_figure(fig, axes, "the shield and the safe actor, per training epoch", out)
+
+
 def finish_figure(fig, axes, title: str, out: str) -> str:
     """Grid and legend on every axis, env steps as 200k / 1M, the title, then save and close."""
     for ax in axes:
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 1000000 -> 1M: ticks don't collide
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a panel with no line has no legend
+            ax.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
@@ -113,9 +153,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = run_dirs_parser(
         __doc__.splitlines()[0], "PNG path (default: RUN_DIR/curves.png of the first run)"
     )
+    parser.add_argument(
+        "--diagnostics",
+        action="store_true",
+        help="the shield's and the safe actor's curves (default out: RUN_DIR/diagnostics.png)",
+    )
     args = parse_run_dirs(parser, argv)
     if args is None:
         return 2
+    if args.diagnostics:
+        out = args.out or os.path.join(args.run_dirs[0], "diagnostics.png")
+        print(plot_diagnostics(args.run_dirs, out))
+        return 0
     out = args.out or os.path.join(args.run_dirs[0], "curves.png")
     print(plot_runs(args.run_dirs, out, args.budget))
     return 0

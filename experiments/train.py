@@ -568,7 +568,8 @@ def summarise_run(
 
 
 def write_artifacts(cfg: config_lib.RunConfig, run: Run, state, recording) -> None:
-    """Learning curves (PNG) and, if enabled, the world-model video (GIF) of the last eval."""
+    """Learning curves and the shield's diagnostics (PNGs) and, if enabled, the world-model video
+    (GIF) of the last eval."""
     from experiments import video
 
     try:
@@ -581,6 +582,7 @@ def write_artifacts(cfg: config_lib.RunConfig, run: Run, state, recording) -> No
         )
     else:
         plot.plot_runs([cfg.logdir], os.path.join(cfg.logdir, "curves.png"))
+        plot.plot_diagnostics([cfg.logdir], os.path.join(cfg.logdir, "diagnostics.png"))
     if cfg.video and cfg.policy != "random" and recording is not None:
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
         path = os.path.join(cfg.logdir, "agent.gif")

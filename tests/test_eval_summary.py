@@ -103,3 +103,42 @@ def test_plot_draws_the_sampled_eval_beside_the_modes(tmp_path, monkeypatch):
         labels = [label for label in drawn["lines"] if "sampled actions" in label]
         assert labels == ([f"{name}, sampled actions"] if sampled else []), name
         assert ("sampled" in drawn["title"]) == sampled
+
+
+def test_diagnostics_plot_skips_the_lines_before_the_first_update(tmp_path, monkeypatch):
+    """plot --diagnostics: one panel per DIAGNOSTICS metric, the epoch lines before the first
+    update (all zeros) left out, λ_p on a log axis; the CLI writes RUN_DIR/diagnostics.png."""
+    import json
+
+    import matplotlib.image
+
+    from experiments import plot
+
+    lines = [
+        {"step": 5, "train/updates": 0.0, "shield/safe_frac": 0.0, "lagrange/lambda": 0.0},
+        {"step": 10, "train/updates": 4.0, "shield/safe_frac": 0.25, "lagrange/lambda": 2.0},
+        {"step": 15, "train/updates": 8.0, "shield/safe_frac": 0.5, "lagrange/lambda": 4.0},
+    ]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    drawn = {}
+
+    def capture(fig, axes, title, out):
+        drawn["axes"] = axes
+        return out
+
+    with monkeypatch.context() as patch:
+        patch.setattr(plot, "finish_figure", capture)
+        plot.plot_diagnostics([str(tmp_path)], str(tmp_path / "x.png"))
+    panels = dict(zip([key for key, _, _ in plot.DIAGNOSTICS], drawn["axes"], strict=True))
+    (safe,) = panels["shield/safe_frac"].lines
+    assert list(safe.get_xdata()) == [10, 15] and list(safe.get_ydata()) == [0.25, 0.5]
+    assert panels["lagrange/lambda"].get_yscale() == "log"
+    assert not panels["disc/accuracy"].lines  # a metric the run lacks: no line
+    lines[1]["lagrange/lambda"] = 0.0  # λ_min = 0: no log axis for a zero
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    with monkeypatch.context() as patch:
+        patch.setattr(plot, "finish_figure", capture)
+        plot.plot_diagnostics([str(tmp_path)], str(tmp_path / "x.png"))
+    assert drawn["axes"][2].get_yscale() == "symlog"
+    assert plot.main([str(tmp_path), "--diagnostics"]) == 0
+    assert matplotlib.image.imread(tmp_path / "diagnostics.png").shape[1] > 1000

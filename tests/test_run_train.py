@@ -87,7 +87,7 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     evals = [r for r in records if "eval/return" in r]
     assert [r["step"] for r in evals] == [1024, 2048]
     assert sorted(os.listdir(os.path.join(run_dir, "checkpoints"))) == ["1024", "2048"]
-    for name in ("config.yaml", "curves.png", "agent.gif", "summary.json"):
+    for name in ("config.yaml", "curves.png", "diagnostics.png", "agent.gif", "summary.json"):
         assert os.path.getsize(os.path.join(run_dir, name)) > 0, name
     assert any(f.startswith("events.out") for f in os.listdir(os.path.join(run_dir, "tensorboard")))
     summary = json.load(open(os.path.join(run_dir, "summary.json")))
