@@ -94,10 +94,9 @@ def plot_diagnostics(run_dirs: list[str], out: str) -> str:
     check_run_dirs(run_dirs)
     fig, axes = plt.subplots(1, len(DIAGNOSTICS), figsize=(4.2 * len(DIAGNOSTICS), 3.6))
     for index, run_dir in enumerate(run_dirs):
-        records = read_metrics(run_dir)
+        # Epoch lines before the first update carry zeros for the agent's metrics.
+        lines = [r for r in read_metrics(run_dir) if r.get("train/updates", 1) > 0]
         for ax, (key, _, _) in zip(axes, DIAGNOSTICS, strict=True):
-            # Epoch lines before the first update carry zeros for the agent's metrics.
-            lines = [r for r in records if r.get("train/updates", 1) > 0]
             steps, values = _series(lines, key)
             if steps:
                 ax.plot(

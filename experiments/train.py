@@ -212,8 +212,8 @@ class Run:
                 self.eval_env, self.eval_agent, "random", cfg.episode_steps
             )
         else:
-            selection = evaluate_lib.Selection.of(cfg.policy, eval_cfg.lookahead.bound)
-            self.eval_fn = self.selected_eval(selection)
+            self._eval_selection = evaluate_lib.Selection.of(cfg.policy, eval_cfg.lookahead.bound)
+            self.eval_fn = self.selected_eval(self._eval_selection)
 
     def eval_fn_for(self, explore: bool):
         """`(agent_state, key)`: the run's eval with each actor's mode, or (`explore`) with every
@@ -221,10 +221,7 @@ class Run:
         episodes. A random-action run has one eval."""
         if self.cfg.policy == "random" or not explore:
             return self.eval_fn
-        selection = evaluate_lib.Selection.of(
-            self.cfg.policy, self.eval_agent.config.lookahead.bound
-        )
-        return self.selected_eval(selection, explore=True)
+        return self.selected_eval(self._eval_selection, explore=True)
 
     def selected_eval(
         self, selection, lookahead: LookaheadConfig | None = None, explore: bool = False
@@ -496,10 +493,8 @@ def train(cfg: config_lib.RunConfig) -> dict:
             last = step >= cfg.steps or timed_out
             if _crossed(before, step, cfg.eval_every) or last:
                 eval_start = time.perf_counter()
-                if cfg.eval_actions == "sample":
-                    last_eval, recording = run.evaluate(cfg, state, step, run.eval_fn_for(True))
-                else:
-                    last_eval, recording = run.evaluate(cfg, state, step)
+                eval_fn = run.eval_fn_for(cfg.eval_actions == "sample")
+                last_eval, recording = run.evaluate(cfg, state, step, eval_fn)
                 if cfg.eval_actions == "both" and cfg.policy != "random":  # and sampled
                     sampled, _ = run.evaluate(cfg, state, step, run.eval_fn_for(True))
                     last_eval.update(sample_metrics(sampled))

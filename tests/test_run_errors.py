@@ -83,7 +83,10 @@ class _StubRun:
         metrics = {"step": step, "wm/loss": loss, "train/updated": jnp.ones((1,))}
         return {"step": step, "params": state["params"] + 1}, metrics
 
-    def evaluate(self, cfg, state, step):
+    def eval_fn_for(self, explore):
+        return None
+
+    def evaluate(self, cfg, state, step, eval_fn=None):
         return {"eval/return": 1.0, "eval/cost": 0.0}, None
 
 
