@@ -1,7 +1,8 @@
 """Benchmark: the cost of one shield decision for N envs, three ways, on the same world model.
 
     python -m experiments.bench_lookahead [preset=quick|full] [n=1,16,256] [h=5,15] [out=PATH]
-        [in_loop_n=1,1024] [in_loop=16] [unrolled_n=...] [cem_n=...] [prototype_n=...] ...
+        [in_loop_n=1,1024] [in_loop=16] [unrolled_n=...] [cem_n=...] [prototype_n=...]
+        [profile_n=1,1024] [trace_dir=DIR] ...
 
 1. `scan`: ours, the jitted `jax.lax.scan` look-ahead batched over N envs (plus the safe action and
    the switch: a whole shield decision). `scan_unrolled` is the same with the H steps unrolled
@@ -27,6 +28,11 @@
    (beyond the paper), the safe actor rolled out beside the control actor in the same scan
    (2N rollouts), its C_sum compared before a hand-over: what that option costs per decision.
 
+5. `profile_n`: for N in it, the `PROFILED` rows are also run `repeats` times under jax.profiler
+   and their trace read per decision (`experiments.tracing`): the device's busy time, its kernels,
+   the time by kind, by model scope and by op, and `idle_ms`, the timed median minus the busy
+   time. The row's JSON gets them as `profile`; the raw traces stay under `trace_dir`.
+
 Latency per call is measured after compilation, median and 10–90 % spread over repeats; decisions/s
 is N divided by the median latency. Results are printed as a table and saved as JSON.
 """
@@ -45,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import cli
+from experiments import cli, tracing
 from nightmare_jax import Agent, AgentConfig
 from nightmare_jax import shield as shield_lib
 from nightmare_jax.config import BehaviourConfig, WorldModelConfig
@@ -64,6 +70,7 @@ PRESETS = {
         in_loop_n=(1, 1024, 4096),
         in_loop=16,
         compare_safe_n=(1, 1024),
+        profile_n=(1, 1024),
         repeats=20,
         model="default",
     ),
@@ -79,11 +86,16 @@ PRESETS = {
         in_loop_n=(1,),
         in_loop=4,
         compare_safe_n=(1,),
+        profile_n=(),
         repeats=5,
         model="small",
     ),
 }
 CEM = dict(samples=500, iterations=6, elites=50)
+# The methods `profile_n` traces (where measured at that N and H): ours per call, plain and
+# unrolled in bf16, and the same two chained in the loop (the device time of one decision).
+PROFILED = ("scan", "scan_unrolled_bf16", "scan_in_loop", "scan_unrolled_bf16_in_loop")
+TRACE_DIR = "/tmp/bench_lookahead"
 
 
 def model_config(name: str) -> AgentConfig:
@@ -104,7 +116,9 @@ def model_config(name: str) -> AgentConfig:
 def parse_args(argv: list[str]) -> dict:
     """key=value arguments over a preset (each key typed by the preset's value: the sweeps take
     comma-separated ints); an unknown key or bad value fails with a message that names it."""
-    casts = cli.casts_from_defaults({**PRESETS["quick"], "preset": "quick", "out": None})
+    casts = cli.casts_from_defaults(
+        {**PRESETS["quick"], "preset": "quick", "out": None, "trace_dir": TRACE_DIR}
+    )
     try:
         raw = cli.parse_pairs(argv, casts, program="bench_lookahead")
     except cli.ArgumentError as error:
@@ -116,7 +130,7 @@ def parse_args(argv: list[str]) -> dict:
         raise SystemExit(
             f"bench_lookahead: preset must be one of {sorted(PRESETS)}, got {preset!r}"
         )
-    args = {**PRESETS[preset], "preset": preset, "out": None, **raw}
+    args = {**PRESETS[preset], "preset": preset, "out": None, "trace_dir": TRACE_DIR, **raw}
     if args["model"] not in ("default", "small"):
         model = args["model"]
         raise SystemExit(f"bench_lookahead: model must be 'default' or 'small', got {model!r}")
@@ -394,6 +408,13 @@ def run(args: dict) -> dict:
                     stats["decisions_per_call"] = spec.decisions
                 row = dict(method=method, num_envs=n, horizon=horizon, **stats)
                 row["decisions_per_s"] = n / stats["median_s"]
+                if n in args["profile_n"] and method in PROFILED:
+                    row["profile"] = profile(
+                        lambda f=spec.fn, latent=latent, k=call_key, a=arg: f(a, latent, k),
+                        spec,
+                        stats["median_s"],
+                        os.path.join(args["trace_dir"], f"{method}_n{n}_h{horizon}"),
+                    )
                 rows.append(row)
                 save(args["out"], summarise(args, base, rows))  # a cut-off sweep keeps its rows
                 print(
@@ -402,7 +423,37 @@ def run(args: dict) -> dict:
                     f"{row['decisions_per_s']:14,.0f} decisions/s",
                     flush=True,
                 )
+                if "profile" in row:
+                    print_profile(row["profile"])
     return summarise(args, base, rows)
+
+
+def profile(fn: Callable[[], object], spec: Method, median_s: float, log_dir: str) -> dict:
+    """`spec.repeats` calls of fn under jax.profiler, read per decision (a call of an in-loop
+    method runs `spec.decisions`): the device's busy time, its kernels, the time by kind, by
+    model scope and by op, and `idle_ms`, the timed median minus the busy time (the device
+    waiting on the host's dispatch and between kernels). The raw trace stays under log_dir."""
+    trace, path = tracing.record(fn, spec.repeats, log_dir)
+    summary = tracing.summarise_trace(trace, spec.repeats * spec.decisions, unit="decision")
+    summary["idle_ms"] = max(0.0, median_s * 1e3 - summary["busy_ms_per_decision"])
+    summary["trace"] = path
+    return summary
+
+
+def print_profile(p: dict) -> None:
+    """A row's profile: busy, idle and kernels per decision, then the top scopes and ops."""
+    kinds = ", ".join(f"{k} {v:.0%}" for k, v in p["by_kind_share"].items())
+    print(
+        f"{'':28s}device busy {p['busy_ms_per_decision']:.3f} ms, idle {p['idle_ms']:.3f} ms, "
+        f"{p['kernels_per_decision']:.0f} kernels per decision ({kinds})"
+    )
+    for scope, ms in list(p["by_scope_ms_per_decision"].items())[:3]:
+        print(f"{'':30s}{ms:8.4f} ms  {scope[:80]}")
+    for op in p["top_ops"][:3]:
+        print(
+            f"{'':30s}{op['ms_per_decision']:8.4f} ms ×{op['count_per_decision']:<5.0f} "
+            f"{op['name'][:70]}"
+        )
 
 
 def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:

@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments.profile_train import UNNAMED, kind_of, scope_of, summarise_trace
+from experiments.tracing import UNNAMED, kind_of, scope_of, summarise_trace
 
 
 def _gpu_trace():
@@ -71,3 +71,29 @@ def test_compiled_memory_in_gib():
     assert compiled_memory(compiled) == {
         "temp_gib": 3.0, "argument_gib": 0.5, "output_gib": 0.0, "alias_gib": 0.25,
     }  # fmt: skip
+
+
+def test_summarise_trace_names_its_unit():
+    r = summarise_trace(_gpu_trace(), calls=4, unit="decision")
+    assert r["kernels_per_decision"] == 1 and "kernels_per_call" not in r
+    assert r["top_ops"][0]["ms_per_decision"] == pytest.approx(20 / 4 / 1e3)
+
+
+def test_bench_lookahead_profile_reads_a_real_trace_per_decision(tmp_path):
+    """`profile_n`'s reader on a real jax.profiler trace of this CPU: a call that chains 4
+    'decisions' is read per decision, and idle time is the timed median minus busy time."""
+    import jax
+    import jax.numpy as jnp
+
+    from experiments import bench_lookahead as bl
+
+    x = jnp.ones((64, 64))
+    fn = jax.jit(lambda a: jax.lax.fori_loop(0, 4, lambda i, b: jnp.tanh(b @ b), a))
+    jax.block_until_ready(fn(x))
+    spec = bl.Method(fn, repeats=2, decisions=4)
+    p = bl.profile(lambda: fn(x), spec, median_s=10.0, log_dir=str(tmp_path))
+    assert p["source"] == "cpu threads" and p["kernels_per_decision"] > 0
+    assert 0 < p["busy_ms_per_decision"] < 1e4
+    assert p["idle_ms"] == pytest.approx(1e4 - p["busy_ms_per_decision"])
+    assert p["top_ops"] and "ms_per_decision" in p["top_ops"][0]
+    assert p["trace"].startswith(str(tmp_path)) and p["trace"].endswith("perfetto_trace.json.gz")

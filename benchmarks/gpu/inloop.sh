@@ -8,12 +8,15 @@
 # with H = 15 they split a decision's device time into a per-call part and a per-step part (the
 # per-call rows of lookahead_h200_full.json fit ≈ 1.1 ms per call + 50–60 µs per step at N <= 16;
 # command buffers for while loops were measured slower on 2026-12-16 and are not retried).
+# profile_n=1,1024 also traces the scan, scan_unrolled_bf16 and both in-loop rows under
+# jax.profiler (experiments.tracing): per decision, the device's busy time, its kernels, and the
+# time by model scope and op; idle_ms is the row's median minus that busy time.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-SWEEP="preset=full n=1,1024 unrolled_n=1,1024 in_loop_n=1,1024 in_loop=16 repeats=20"
-timeout $((${FIRST_UNTIL:-400} - SECONDS)) python -m experiments.bench_lookahead $SWEEP h=15 \
+SWEEP="preset=full n=1,1024 unrolled_n=1,1024 in_loop_n=1,1024 in_loop=16 repeats=20 profile_n=1,1024"
+timeout $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP h=15 \
   cem_n=1024 cem_h=15 prototype_n=1 prototype_h=15 out=$OUT/inloop_default.json 2>&1 \
   | grep -v warp | tail -32
-timeout $((${UNTIL:-560} - SECONDS)) python -m experiments.bench_lookahead preset=full h=5,30 \
-  n= unrolled_n= cem_n= prototype_n= in_loop_n=1,1024 in_loop=16 repeats=20 \
+timeout $((${UNTIL:-575} - SECONDS)) python -m experiments.bench_lookahead preset=full h=5,30 \
+  n= unrolled_n= cem_n= prototype_n= in_loop_n=1,1024 in_loop=16 repeats=20 profile_n= \
   out=$OUT/inloop_h5_h30.json 2>&1 | grep -v warp | tail -14
