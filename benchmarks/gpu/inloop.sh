@@ -16,7 +16,7 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 SWEEP="preset=full n=1,1024 unrolled_n=1,1024 in_loop_n=1,1024 in_loop=16 repeats=20 profile_n=1,1024"
 timeout $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP h=15 \
   cem_n=1024 cem_h=15 prototype_n=1 prototype_h=15 out=$OUT/inloop_default.json 2>&1 \
-  | grep -v warp | tail -32
+  | grep -v warp | tail -70
 timeout $((${UNTIL:-575} - SECONDS)) python -m experiments.bench_lookahead preset=full h=5,30 \
   n= unrolled_n= cem_n= prototype_n= in_loop_n=1,1024 in_loop=16 repeats=20 profile_n= \
   out=$OUT/inloop_h5_h30.json 2>&1 | grep -v warp | tail -14
