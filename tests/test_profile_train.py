@@ -79,21 +79,24 @@ def test_summarise_trace_names_its_unit():
     assert r["top_ops"][0]["ms_per_decision"] == pytest.approx(20 / 4 / 1e3)
 
 
-def test_bench_lookahead_profile_reads_a_real_trace_per_decision(tmp_path):
-    """`profile_n`'s reader on a real jax.profiler trace of this CPU: a call that chains 4
-    'decisions' is read per decision, and idle time is the timed median minus busy time."""
-    import jax
-    import jax.numpy as jnp
-
+def test_bench_lookahead_profile_reads_per_decision(monkeypatch):
+    """`profile_n`'s reader: a call that chains 2 decisions, traced twice, is read per decision
+    (4), and idle time is the timed median minus busy time. (The trace is the synthetic one:
+    running jax.profiler inside a test worker slowed the rest of the suite to a stall.)"""
     from experiments import bench_lookahead as bl
+    from experiments import tracing
 
-    x = jnp.ones((64, 64))
-    fn = jax.jit(lambda a: jax.lax.fori_loop(0, 4, lambda i, b: jnp.tanh(b @ b), a))
-    jax.block_until_ready(fn(x))
-    spec = bl.Method(fn, repeats=2, decisions=4)
-    p = bl.profile(lambda: fn(x), spec, median_s=10.0, log_dir=str(tmp_path))
-    assert p["source"] == "cpu threads" and p["kernels_per_decision"] > 0
-    assert 0 < p["busy_ms_per_decision"] < 1e4
-    assert p["idle_ms"] == pytest.approx(1e4 - p["busy_ms_per_decision"])
-    assert p["top_ops"] and "ms_per_decision" in p["top_ops"][0]
-    assert p["trace"].startswith(str(tmp_path)) and p["trace"].endswith("perfetto_trace.json.gz")
+    calls = []
+
+    def record(fn, n, log_dir):
+        calls.append((fn(), n, log_dir))
+        return _gpu_trace(), log_dir + "/perfetto_trace.json.gz"
+
+    monkeypatch.setattr(tracing, "record", record)
+    spec = bl.Method(lambda: None, repeats=2, decisions=2)
+    p = bl.profile(lambda: "ran", spec, median_s=1e-3, log_dir="/tmp/t")
+    assert calls == [("ran", 2, "/tmp/t")]
+    assert p["kernels_per_decision"] == 1
+    assert p["busy_ms_per_decision"] == pytest.approx(38 / 4 / 1e3)
+    assert p["idle_ms"] == pytest.approx(1.0 - 38 / 4 / 1e3)
+    assert p["trace"] == "/tmp/t/perfetto_trace.json.gz"
