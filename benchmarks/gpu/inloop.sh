@@ -13,10 +13,14 @@
 # time by model scope and op; idle_ms is the row's median minus that busy time.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-SWEEP="preset=full n=1,1024 unrolled_n=1,1024 in_loop_n=1,1024 in_loop=16 repeats=20 profile_n=1,1024"
-timeout $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP h=15 \
-  cem_n=1024 cem_h=15 prototype_n=1 prototype_h=15 out=$OUT/inloop_default.json 2>&1 \
+# SHORT=1 (a call of ≈ 430 s, for a loan with little device time left): the first sweep without
+# the prototype rows and N = 1's unrolled rows (all measured before), and no second sweep.
+SWEEP="preset=full n=1,1024 in_loop_n=1,1024 in_loop=16 repeats=20 profile_n=1,1024"
+if [ -n "$SHORT" ]; then MORE="unrolled_n=1024 prototype_n="; else MORE="unrolled_n=1,1024 prototype_n=1"; fi
+timeout $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP $MORE h=15 \
+  compare_safe_n= cem_n=1024 cem_h=15 prototype_h=15 out=$OUT/inloop_default.json 2>&1 \
   | grep -v warp | tail -70
+[ -n "$SHORT" ] && exit 0
 timeout $((${UNTIL:-575} - SECONDS)) python -m experiments.bench_lookahead preset=full h=5,30 \
-  n= unrolled_n= cem_n= prototype_n= in_loop_n=1,1024 in_loop=16 repeats=20 profile_n= \
+  n= unrolled_n= cem_n= prototype_n= compare_safe_n= in_loop_n=1,1024 in_loop=16 repeats=20 profile_n= \
   out=$OUT/inloop_h5_h30.json 2>&1 | grep -v warp | tail -14
