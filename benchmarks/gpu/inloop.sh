@@ -15,8 +15,12 @@ source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # SHORT=1 (a call of ≈ 430 s, for a loan with little device time left): the first sweep without
 # the prototype rows and N = 1's unrolled rows (all measured before), and no second sweep.
-SWEEP="preset=full n=1,1024 in_loop_n=1,1024 in_loop=16 repeats=20 profile_n=1,1024"
-if [ -n "$SHORT" ]; then MORE="unrolled_n=1024 prototype_n="; else MORE="unrolled_n=1,1024 prototype_n=1"; fi
+# ONLY_N=1024 (with SHORT=1; ≈ 250 s): that N alone, and no per-call unrolled rows.
+NS=${ONLY_N:-1,1024}
+SWEEP="preset=full n=$NS in_loop_n=$NS in_loop=16 repeats=20 profile_n=$NS"
+if [ -n "$ONLY_N" ]; then MORE="unrolled_n= prototype_n="
+elif [ -n "$SHORT" ]; then MORE="unrolled_n=1024 prototype_n="
+else MORE="unrolled_n=1,1024 prototype_n=1"; fi
 timeout $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP $MORE h=15 \
   compare_safe_n= cem_n=1024 cem_h=15 prototype_h=15 out=$OUT/inloop_default.json 2>&1 \
   | grep -v warp | tail -70
