@@ -116,9 +116,8 @@ def model_config(name: str) -> AgentConfig:
 def parse_args(argv: list[str]) -> dict:
     """key=value arguments over a preset (each key typed by the preset's value: the sweeps take
     comma-separated ints); an unknown key or bad value fails with a message that names it."""
-    casts = cli.casts_from_defaults(
-        {**PRESETS["quick"], "preset": "quick", "out": None, "trace_dir": TRACE_DIR}
-    )
+    unswept = {"out": None, "trace_dir": TRACE_DIR}  # keys beside the presets'
+    casts = cli.casts_from_defaults({**PRESETS["quick"], "preset": "quick", **unswept})
     try:
         raw = cli.parse_pairs(argv, casts, program="bench_lookahead")
     except cli.ArgumentError as error:
@@ -130,7 +129,7 @@ def parse_args(argv: list[str]) -> dict:
         raise SystemExit(
             f"bench_lookahead: preset must be one of {sorted(PRESETS)}, got {preset!r}"
         )
-    args = {**PRESETS[preset], "preset": preset, "out": None, "trace_dir": TRACE_DIR, **raw}
+    args = {**PRESETS[preset], "preset": preset, **unswept, **raw}
     if args["model"] not in ("default", "small"):
         model = args["model"]
         raise SystemExit(f"bench_lookahead: model must be 'default' or 'small', got {model!r}")
@@ -397,10 +396,8 @@ def run(args: dict) -> dict:
             for method, spec in methods.items():
                 call_key = key if spec.key is None else spec.key
                 arg = slim if spec.params_only else state
-                stats = timed(
-                    lambda f=spec.fn, latent=latent, k=call_key, a=arg: f(a, latent, k),
-                    spec.repeats,
-                )
+                call = lambda f=spec.fn, latent=latent, k=call_key, a=arg: f(a, latent, k)
+                stats = timed(call, spec.repeats)
                 if spec.decisions > 1:  # seconds per decision: the call ran that many
                     stats = {
                         k: v / spec.decisions if k.endswith("_s") else v for k, v in stats.items()
@@ -409,12 +406,8 @@ def run(args: dict) -> dict:
                 row = dict(method=method, num_envs=n, horizon=horizon, **stats)
                 row["decisions_per_s"] = n / stats["median_s"]
                 if n in args["profile_n"] and method in PROFILED:
-                    row["profile"] = profile(
-                        lambda f=spec.fn, latent=latent, k=call_key, a=arg: f(a, latent, k),
-                        spec,
-                        stats["median_s"],
-                        os.path.join(args["trace_dir"], f"{method}_n{n}_h{horizon}"),
-                    )
+                    log_dir = os.path.join(args["trace_dir"], f"{method}_n{n}_h{horizon}")
+                    row["profile"] = profile(call, spec, stats["median_s"], log_dir)
                 rows.append(row)
                 save(args["out"], summarise(args, base, rows))  # a cut-off sweep keeps its rows
                 print(
@@ -430,14 +423,10 @@ def run(args: dict) -> dict:
 
 def profile(fn: Callable[[], object], spec: Method, median_s: float, log_dir: str) -> dict:
     """`spec.repeats` calls of fn under jax.profiler, read per decision (a call of an in-loop
-    method runs `spec.decisions`): the device's busy time, its kernels, the time by kind, by
-    model scope and by op, and `idle_ms`, the timed median minus the busy time (the device
-    waiting on the host's dispatch and between kernels). The raw trace stays under log_dir."""
-    trace, path = tracing.record(fn, spec.repeats, log_dir)
-    summary = tracing.summarise_trace(trace, spec.repeats * spec.decisions, unit="decision")
-    summary["idle_ms"] = max(0.0, median_s * 1e3 - summary["busy_ms_per_decision"])
-    summary["trace"] = path
-    return summary
+    method runs `spec.decisions`; `median_s` is already per decision): `tracing.profile`'s
+    busy time, kernels, kinds, scopes, ops and `idle_ms`. The raw trace stays under log_dir."""
+    decisions = spec.repeats * spec.decisions
+    return tracing.profile(fn, spec.repeats, log_dir, median_s * 1e3, decisions, "decision")
 
 
 def print_profile(p: dict) -> None:

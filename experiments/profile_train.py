@@ -127,11 +127,8 @@ def run(own: dict, overrides: list[str]) -> dict:
             memory=memory[name],
         )
         if own["trace"]:
-            trace, path = tracing.record(fn, own["repeats"], os.path.join(own["trace_dir"], name))
-            summary = tracing.summarise_trace(trace, own["repeats"])
-            summary["trace"] = path
-            result[name]["idle_ms"] = max(0.0, wall_ms - summary["busy_ms_per_call"])
-            result[name].update(summary)
+            log_dir = os.path.join(own["trace_dir"], name)
+            result[name].update(tracing.profile(fn, own["repeats"], log_dir, wall_ms))
     return dict(header, **result)
 
 

@@ -4,7 +4,7 @@ Shared by `experiments.profile_train` (the two updates) and `experiments.bench_l
 (`profile_n`: one shield decision). `record(fn, calls, log_dir)` runs fn under the profiler and
 returns its Perfetto trace; `summarise_trace(trace, calls)` reads it: the device's busy time per
 call (the union of its kernels' intervals), kernels per call, and the time by kind, by JAX name
-scope and by op.
+scope and by op; `profile` does both and adds the idle time against a timed wall clock.
 """
 
 from __future__ import annotations
@@ -136,3 +136,16 @@ def record(fn, calls: int, log_dir: str) -> tuple[dict, str]:
         raise RuntimeError(f"jax.profiler wrote no perfetto_trace.json.gz under {log_dir}")
     with gzip.open(new[-1]) as f:
         return json.load(f), new[-1]
+
+
+def profile(
+    fn, calls: int, log_dir: str, wall_ms: float, per: int | None = None, unit: str = "call"
+) -> dict:
+    """`calls` calls of fn recorded and summarised per `unit` (`per` units in all; default one
+    per call), plus `idle_ms`, the timed `wall_ms` per unit minus the busy time (the device
+    waiting on the host's dispatch and between kernels), and `trace`, the raw trace's path."""
+    trace, path = record(fn, calls, log_dir)
+    summary = summarise_trace(trace, calls if per is None else per, unit=unit)
+    summary["idle_ms"] = max(0.0, wall_ms - summary[f"busy_ms_per_{unit}"])
+    summary["trace"] = path
+    return summary
