@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 PYTHON312 ?= $(shell PYENV_VERSION=3.12.1 pyenv which python3.12 2>/dev/null || command -v python3.12 || command -v python3)
 ARGS ?=
 
-.PHONY: install test lint format run bench clean
+.PHONY: install test test-all lint format run bench clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON312) -m venv $(VENV)
@@ -15,8 +15,13 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
+# `make test` (and CI) runs the default tier; `make test-all` adds the @pytest.mark.slow tier
+# (option equivalences, diagnostic tools, one-time fidelity checks: tests/conftest.py).
 test: $(VENV)/.installed
 	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
+
+test-all: $(VENV)/.installed
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --run-slow
 
 lint: $(VENV)/.installed
 	$(PY) -m ruff check .

@@ -33,29 +33,55 @@ jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
-# The files that take longest on a cold cache, longest first (CPU seconds on the 2-core machine,
-# 2026-12-17: 377, 334, 167, 106, 98, 83). `make test` runs them first (pytest-xdist
-# `--dist loadfile --no-loadscope-reorder` keeps this order), so that the two workers finish
-# together instead of one running the longest file alone at the end.
+# The files that take longest on a cold cache, longest first (CPU seconds of the default tier on
+# the 2-core machine, 2026-12-22, a slow day: ≈ 370, 220, 120, 100, 90, 90). `make test` runs
+# them first (pytest-xdist `--dist loadfile --no-loadscope-reorder` keeps this order), so that the
+# two workers finish together instead of one running the longest file alone at the end.
 LONGEST_FIRST = (
     "test_run_train.py",
     "test_env_fidelity.py",
     "test_env_behaviour.py",
+    "test_agent_train.py",
     "test_agent_learning.py",
     "test_joint_imagination.py",
-    "test_agent_train.py",
 )
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--run-slow",
+        action="store_true",
+        default=False,
+        help="also run the @pytest.mark.slow tier (`make test-all`; NIGHTMARE_SLOW=1 too)",
+    )
+
+
+def _run_slow(config) -> bool:
+    return config.getoption("--run-slow") or os.environ.get("NIGHTMARE_SLOW") == "1"
+
+
 def pytest_collection_modifyitems(config, items):
-    """Run the longest files first; skip `@pytest.mark.gpu` tests when no GPU is visible."""
-    del config
+    """Run the longest files first; skip the `slow` tier unless asked for; skip
+    `@pytest.mark.gpu` tests when no GPU is visible.
+
+    The slow tier (`make test-all`) holds what the default suite (`make test`, CI) can go without
+    and still cover every default code path: equivalence tests of options that are off by default
+    (remat, joint imagination on a device axis, safe-control starts, compare_safe, the replay
+    critic, the other imitation variants, a 4-layer decoder), the diagnostic tools (compare_modes,
+    probe_safety, diagnose), the branch refusal, and the one-time checks that the Car's capped
+    line search and its touchdown from step 1 match the originals. Each compiles programs of its
+    own, which on this 2-core CPU is most of the time a test takes."""
 
     def rank(item):
         name = os.path.basename(str(item.path))
         return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
 
     items.sort(key=rank)  # stable: the order within a file, and of the other files, is kept
+    if not _run_slow(config):
+        skip_slow = pytest.mark.skip(reason="slow tier: `make test-all` (or --run-slow) runs it")
+        for item in items:
+            if "slow" in item.keywords:
+                item.add_marker(skip_slow)
     if any(d.platform == "gpu" for d in jax.devices()):
         return
     skip = pytest.mark.skip(reason="needs a GPU")

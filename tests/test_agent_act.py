@@ -222,6 +222,7 @@ def test_eval_selection_plays_sampled_or_mode_actions(agent, state, act):
         assert not np.array_equal(got[False][name], got[True][name]), name
 
 
+@pytest.mark.slow
 def test_compare_safe_hands_over_only_to_a_safe_actor_predicted_no_costlier(agent, state):
     """lookahead.compare_safe (beyond the paper): one scan rolls out both actors; act hands over
     where C_sum > b_s and the safe actor's C_sum is no higher; both first actions are the ones

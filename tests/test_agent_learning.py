@@ -94,7 +94,9 @@ def test_safe_actor_cost_return_falls_under_large_lambda():
 
 
 # "discriminator" (the default) trains through the full train_step in test_agent_train.py.
-@pytest.mark.parametrize("imitation", ["kl", "logprob", "none"])
+@pytest.mark.parametrize(
+    "imitation", ["kl", *(pytest.param(v, marks=pytest.mark.slow) for v in ("logprob", "none"))]
+)
 def test_imitation_variant_trains_without_nan(imitation):
     config = tiny_config(imitation=imitation)
     agent = Agent(config)
@@ -114,6 +116,7 @@ def test_imitation_variant_trains_without_nan(imitation):
         assert float(metrics["safe/imitation"]) == 0.0
 
 
+@pytest.mark.slow
 def test_replay_critic_pulls_the_cost_critic_to_real_costs():
     # Replay where every step costs 1: with the replay value loss on, the cost critic's value at
     # the batch's posterior states must rise well above 0, where the untrained world model's

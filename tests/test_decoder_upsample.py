@@ -10,7 +10,7 @@ from nightmare_jax.config import AgentConfig, WorldModelConfig
 from nightmare_jax.testing import assert_trees_close
 
 
-@pytest.mark.parametrize("layers", [2, 4])
+@pytest.mark.parametrize("layers", [2, pytest.param(4, marks=pytest.mark.slow)])
 def test_same_parameters_outputs_and_gradients(layers):
     features = jax.random.normal(jax.random.key(0), (3, 2, 24))
     conv = networks.Decoder(8, layers, upsample="conv")

@@ -145,6 +145,7 @@ def test_open_loop(setup):
     assert np.median(final) < tol["median"]
 
 
+@pytest.mark.slow
 def test_open_loop_from_step_one(setup):
     """50 steps open loop from the recorded state at t = 1, past the Car's zero-gap touchdown."""
     agent, recs, env = setup
@@ -167,6 +168,7 @@ def test_open_loop_from_step_one(setup):
     assert np.median(final) < tol["median"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setup", ["car"], indirect=True)
 def test_line_search_cap_changes_nothing(setup):
     """envs.circle.LS_ITERATIONS against MuJoCo's 50, one step from recorded states: the capped

@@ -106,6 +106,7 @@ def _scan_lengths(jaxpr) -> list[int]:
     return lengths
 
 
+@pytest.mark.slow
 def test_joint_runs_fewer_horizon_scans(inputs):
     """The flag really removes a scan: fewer H-step scans (forward and backward) in the trace."""
     horizon = _config(True).behaviour.horizon
@@ -116,6 +117,7 @@ def test_joint_runs_fewer_horizon_scans(inputs):
     assert counts[True] < counts[False], counts
 
 
+@pytest.mark.slow
 def test_joint_on_a_device_axis_matches_one_device(inputs, results):
     """Agent(config, "devices") under a 2-way named axis (vmap: all_gather of the control return
     percentiles, pmean of the gradients) on the split posterior and batch gives the one-device

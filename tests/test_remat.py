@@ -17,6 +17,7 @@ from nightmare_jax import Agent, networks
 from nightmare_jax.config import LagrangeConfig
 from nightmare_jax.testing import assert_trees_close, max_change, synthetic_batch, tiny_config
 
+pytestmark = pytest.mark.slow  # remat is off by default: the slow tier (conftest)
 RTOL, ATOL = 1e-5, 1e-6  # remat changes only what is stored, not the arithmetic
 
 

@@ -138,6 +138,7 @@ def _leaves(tree):
     return [np.asarray(tree, np.float64)]
 
 
+@pytest.mark.slow
 def test_diagnose_reports_heads_and_actor(resume_runs):
     from experiments import diagnose
 
@@ -154,6 +155,7 @@ def test_diagnose_names_a_missing_run_dir(tmp_path, run_python):
     assert result.returncode != 0 and "not a run directory" in result.stderr
 
 
+@pytest.mark.slow
 def test_compare_modes_pairs_the_three_policies(resume_runs):
     from experiments import compare_modes, diagnose
 
@@ -286,6 +288,7 @@ def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
         config.compose([*args, "time_limit=-1"])
 
 
+@pytest.mark.slow
 def test_probe_safety_replays_the_eval_episodes(resume_runs):
     from experiments import diagnose, probe_safety
     from experiments import evaluate as evaluate_lib
@@ -391,6 +394,7 @@ def test_branch_plan_reports_changes_and_refuses_bad_sources(resume_runs, tmp_pa
     assert not os.path.exists(new)  # planning touches nothing
 
 
+@pytest.mark.slow
 def test_branch_refuses_a_state_that_does_not_fit(resume_runs, tmp_path):
     from experiments import config, train
 

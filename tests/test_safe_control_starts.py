@@ -29,6 +29,7 @@ def setup():
     return agent, state, batch, posterior
 
 
+@pytest.mark.slow
 def test_half_the_rows_move_to_where_the_control_actor_leads(setup):
     agent, state, _, posterior = setup
     starts, keys = agent._starts(posterior, jax.random.key(3))
@@ -54,6 +55,7 @@ def test_half_the_rows_move_to_where_the_control_actor_leads(setup):
     )
 
 
+@pytest.mark.slow
 def test_update_runs_and_differs_from_replay_starts(setup):
     agent, state, batch, posterior = setup
     plain = _agent(0.0)

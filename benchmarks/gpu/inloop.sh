@@ -11,6 +11,11 @@
 # profile_n=1,1024 also traces the scan, scan_unrolled_bf16 and both in-loop rows under
 # jax.profiler (experiments.tracing): per decision, the device's busy time, its kernels, and the
 # time by model scope and op; idle_ms is the row's median minus that busy time.
+# Ran 2026-12-22 on an H100 as `SHORT=1 ONLY_N=1024` (109 s of the call;
+# benchmarks/results/lookahead_h15_n1024_h100_inloop_profile.json): in the device loop 2.72 ms
+# (float32) and 1.79 ms (bf16 unrolled) per decision, 561 / 418 kernels. Every kernel ran inside
+# a command buffer (CUDA graph), so the trace had no per-scope names. For the per-scope split, run
+# the same with graphs off: XLA_FLAGS=--xla_gpu_enable_command_buffer= SHORT=1 ONLY_N=1024 ...
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # SHORT=1 (a call of ≈ 430 s, for a loan with little device time left): the first sweep without
