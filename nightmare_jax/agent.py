@@ -409,8 +409,9 @@ class Agent:
     def update_safe(
         self, state: AgentState, posterior: Latent, key: jax.Array, batch: dict | None = None
     ) -> tuple[AgentState, dict]:
-        """Safe actor (λ_p·C^λ − imitation − η·H) on its own rollouts, then the cost critic (also
-        on the real costs of `batch` when `behaviour.replay_critic` > 0)."""
+        """Safe actor (λ_p·C^λ − imitation − η·H, and − w·V^λ_r/scale at `behaviour.safe_reward`
+        w > 0) on its own rollouts, then the cost critic (also on the real costs of `batch` when
+        `behaviour.replay_critic` > 0)."""
         starts, rollout_keys, imitation = self._safe_inputs(state, posterior, key)
         grads, (metrics, targets, _) = jax.grad(self.behaviour.safe_loss, has_aux=True)(
             state.safe_actor.params,
@@ -420,8 +421,15 @@ class Agent:
             imitation,
             starts,
             rollout_keys,
+            self._safe_reward_inputs(state),
         )
         return self._update_actor_critic(state, "safe", grads, metrics, targets, posterior, batch)
+
+    def _safe_reward_inputs(self, state: AgentState) -> tuple | None:
+        """safe_loss's `reward` (reward slow critic, return norm), or None at safe_reward 0."""
+        if self.config.behaviour.safe_reward > 0:
+            return state.reward_critic.slow_params, state.return_norm
+        return None
 
     def update_actors_jointly(
         self,
@@ -435,15 +443,20 @@ class Agent:
         from one imagination scan over both actors' starts and one gradient of the sum of their
         losses (`behaviour.joint_imagination`). Exact only where the safe actor's imitation term
         does not read the freshly updated control actor: not for imitation = kl or logprob,
-        which AgentConfig refuses."""
+        which AgentConfig refuses. With `behaviour.safe_reward` > 0 the safe actor's reward
+        term reads the reward critic's slow copy and the return norm from before this step's
+        control update (`update_safe` after `update_control` reads them after it)."""
         control_starts, control_keys = self._starts(posterior, control_key)
         safe_starts, safe_keys, imitation = self._safe_inputs(state, posterior, safe_key)
         params = (state.control_actor.params, state.safe_actor.params)
+        safe = (state.cost_critic.slow_params, state.lagrange.multiplier, imitation)
+        if (reward := self._safe_reward_inputs(state)) is not None:
+            safe += (reward,)
         grads, (control_aux, safe_aux) = jax.grad(self.behaviour.joint_loss, has_aux=True)(
             params,
             self._dynamics(state.world_model.params),
             (state.reward_critic.slow_params, state.return_norm),
-            (state.cost_critic.slow_params, state.lagrange.multiplier, imitation),
+            safe,
             (control_starts, safe_starts),
             (control_keys, safe_keys),
         )

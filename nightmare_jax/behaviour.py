@@ -302,13 +302,8 @@ class Behaviour:
         """What the losses need of the actor's rollout `traj`: features, the discount from the
         continue head, slow-critic values, λ-returns of `signal` (reward or cost), entropy,
         weights and critic targets."""
-        c = self.config
         features = dynamics.features(traj.latents)  # [H+1, M, F]
-        reached = jax.tree.map(lambda x: x[1:], traj.latents)  # what each action led to
-        discount = c.discount * dynamics.cont(reached)
-        value = self.critic_mean(slow_critic, features)
-        earned = signal(reached)
-        returns = lambda_return(earned, discount, value, c.return_lambda)
+        earned, discount, returns = self._returns(dynamics, slow_critic, signal, traj, features)
         entropy = self.actor_dist(params, features[:-1]).entropy()
         weight = discount_weights(discount)
         targets = CriticTargets(
@@ -361,20 +356,41 @@ class Behaviour:
         imitation: Callable[[dict, jax.Array, jax.Array, jax.Array], jax.Array],
         start: Any,
         keys: jax.Array,
+        reward: tuple[dict, ReturnNormState] | None = None,
     ):
         """L(ρ) = mean_t w_t(λ_p C^λ_t − η H[π_ρ]) + imitation; aux: (metrics, targets, trajectory).
 
-        The cost return is not normalised: λ_p weighs it in the env's own cost units.
+        The cost return is not normalised: λ_p weighs it in the env's own cost units. With
+        `safe_reward` > 0, `reward` = (reward slow critic, the control actor's return norm) adds
+        −safe_reward · V^λ_r/scale along the safe actor's own rollout (not the paper's loss).
         """
         traj = self.rollout(params, dynamics, start, keys)
-        return self._safe_objective(params, dynamics, slow_critic, multiplier, imitation, traj)
+        return self._safe_objective(
+            params, dynamics, slow_critic, multiplier, imitation, traj, reward
+        )
 
-    def _safe_objective(self, params, dynamics, slow_critic, multiplier, imitation, traj):
+    def _safe_objective(
+        self, params, dynamics, slow_critic, multiplier, imitation, traj, reward=None
+    ):
         """safe_loss on the safe actor's rollout `traj`."""
         c = self.config
         r = self._evaluate(params, dynamics, slow_critic, dynamics.cost, traj)
         penalty = imitation(params, r.features, r.trajectory.actions, r.weight)
         objective = jnp.mean(r.weight * (multiplier * r.returns - c.entropy * r.entropy))
+        metrics = {}
+        if c.safe_reward > 0:
+            if reward is None:
+                raise ValueError("behaviour.safe_reward > 0: safe_loss needs `reward`")
+            reward_critic, norm = reward
+            # The reward λ-return of the safe actor's own rollout, bootstrapped by the reward
+            # critic (trained on the control actor's rollouts) and divided by the control
+            # actor's return scale, which the safe actor reads but does not update.
+            reward_returns = self._returns(
+                dynamics, reward_critic, dynamics.reward, r.trajectory, r.features
+            )[2]
+            scale = jax.lax.stop_gradient(jnp.maximum(c.return_norm_floor, norm.high - norm.low))
+            objective = objective - c.safe_reward * jnp.mean(r.weight * reward_returns / scale)
+            metrics["safe/reward_return"] = reward_returns[0].mean()
         loss = objective + c.imitation_scale * penalty
         metrics = {
             "safe/loss": loss,
@@ -382,8 +398,19 @@ class Behaviour:
             "safe/cost_return": r.returns[0].mean(),
             "safe/imitation": penalty,
             "safe/imag_cost": r.earned.mean(),
+            **metrics,
         }
         return loss, (metrics, r.targets, r.trajectory)
+
+    def _returns(self, dynamics, slow_critic, signal, traj: Trajectory, features: jax.Array):
+        """(earned, discount, λ-returns), each [H, M], of `signal` along `traj`, bootstrapped by
+        `slow_critic` at the rollout's features [H+1, M, F]."""
+        c = self.config
+        reached = jax.tree.map(lambda x: x[1:], traj.latents)  # what each action led to
+        discount = c.discount * dynamics.cont(reached)
+        value = self.critic_mean(slow_critic, features)
+        earned = signal(reached)
+        return earned, discount, lambda_return(earned, discount, value, c.return_lambda)
 
     def joint_loss(
         self,
@@ -397,7 +424,8 @@ class Behaviour:
         """control_loss + safe_loss from ONE imagination scan (`behaviour.joint_imagination`).
 
         params = (control actor, safe actor); control = (reward slow critic, return norm);
-        safe = (cost slow critic, λ_p, imitation penalty); starts and keys: (control, safe),
+        safe = (cost slow critic, λ_p, imitation penalty[, reward]) with safe_loss's `reward`
+        as a fourth element when `safe_reward` > 0; starts and keys: (control, safe),
         each [M], as control_loss and safe_loss take them. Each actor's loss sees only its own
         half of the rollout, so the gradient w.r.t. each actor is the one its own loss gives.
         aux: (control_loss's aux, safe_loss's aux).
@@ -406,7 +434,10 @@ class Behaviour:
         control_loss, control_aux = self._control_objective(
             params[0], dynamics, *control, control_traj
         )
-        safe_loss, safe_aux = self._safe_objective(params[1], dynamics, *safe, safe_traj)
+        cost_critic, multiplier, imitation, *reward = safe
+        safe_loss, safe_aux = self._safe_objective(
+            params[1], dynamics, cost_critic, multiplier, imitation, safe_traj, *reward
+        )
         return control_loss + safe_loss, (control_aux, safe_aux)
 
     def critic_loss(self, params: dict, targets: CriticTargets) -> jax.Array:

@@ -135,6 +135,12 @@ class BehaviourConfig:
     # Meant for the shield's hand-over states, where the safe actor, safe from its own start
     # states, incurred most of the shield's cost on the CPU (README, Results).
     safe_control_starts: float = 0.0
+    # Weight w of a reward term in the safe actor's loss, L(ρ) − w·V^λ_r/scale: the reward
+    # λ-return of its own rollout (reward head, bootstrapped by the reward critic), divided by
+    # the control actor's return scale. 0 (default): the paper's loss, where the safe actor
+    # earns reward only by imitating the control actor. Meant for the runs where the safe actor
+    # drives most steps and the return falls with its share (README, Results).
+    safe_reward: float = 0.0
 
     def __post_init__(self):
         name = "BehaviourConfig"
@@ -146,7 +152,7 @@ class BehaviourConfig:
         if not 0 <= self.return_lambda <= 1:
             raise ValueError(f"{name}.return_lambda must be in [0, 1], got {self.return_lambda!r}")
         _non_negative(name, entropy=self.entropy, imitation_scale=self.imitation_scale)
-        _non_negative(name, replay_critic=self.replay_critic)
+        _non_negative(name, replay_critic=self.replay_critic, safe_reward=self.safe_reward)
         _choice(name, "replay_critics", self.replay_critics, REPLAY_CRITIC_CHOICES)
         if not 0 <= self.safe_control_starts <= 1:
             raise ValueError(

@@ -1,0 +1,88 @@
+"""behaviour.safe_reward: a reward term in the safe actor's loss (off by default, the paper's)."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from nightmare_jax import Agent
+from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
+from nightmare_jax.config import BehaviourConfig
+from nightmare_jax.testing import synthetic_batch, tiny_config
+
+# Toy world model: the latent is a position x; an action moves it; reward = x, cost = 0.
+DYNAMICS = Dynamics(
+    step=lambda x, a, k: x + 0.5 * a[..., :1],
+    features=lambda x: x,
+    reward=lambda x: x[..., 0],
+    cost=lambda x: jnp.zeros(x.shape[:-1]),
+    cont=lambda x: jnp.ones(x.shape[:-1]),
+)
+
+
+def _train(weight: float, steps: int = 40):
+    config = BehaviourConfig(units=16, layers=1, horizon=3, safe_reward=weight)
+    behaviour = Behaviour(config, 2, 255)
+    params = behaviour.init_actor(jax.random.key(0), 1)
+    cost_critic = behaviour.init_critic(jax.random.key(1), 1)
+    reward = (behaviour.init_critic(jax.random.key(2), 1), ReturnNormState.create())
+    no_imitation = lambda params, features, actions, weight: jnp.float32(0.0)
+    starts = jax.random.uniform(jax.random.key(3), (64, 1), minval=-1, maxval=1)
+    optimiser = optax.adam(1e-2)
+
+    @jax.jit
+    def update(params, opt_state, key):
+        keys = jax.random.split(key, starts.shape[0])
+        loss_fn = functools.partial(behaviour.safe_loss, dynamics=DYNAMICS, slow_critic=cost_critic,
+                                    multiplier=jnp.float32(1.0), imitation=no_imitation,
+                                    start=starts, keys=keys, reward=reward)  # fmt: skip
+        grads, (metrics, _, _) = jax.grad(loss_fn, has_aux=True)(params)
+        updates, opt_state = optimiser.update(grads, opt_state)
+        return optax.apply_updates(params, updates), opt_state, metrics
+
+    opt_state = optimiser.init(params)
+    first = None
+    for i in range(steps):
+        params, opt_state, metrics = update(params, opt_state, jax.random.key(4 + i))
+        first = metrics if first is None else first
+    return behaviour.actor_dist(params, starts).mode()[:, 0], first, metrics
+
+
+def test_the_reward_term_moves_the_safe_actor_toward_reward():
+    moved, first, last = _train(1.0)
+    assert float(last["safe/reward_return"]) > float(first["safe/reward_return"]) + 0.3
+    assert float(moved.mean()) > 0.5  # it pushes x up, where the reward is
+    still, _, metrics = _train(0.0)  # the paper's loss: cost 0 everywhere, no reason to move
+    assert "safe/reward_return" not in metrics
+    assert abs(float(still.mean())) < 0.3
+
+
+def test_config_refuses_a_negative_weight():
+    with pytest.raises(ValueError, match="safe_reward"):
+        BehaviourConfig(safe_reward=-0.1)
+
+
+@pytest.mark.slow
+def test_agent_update_with_the_reward_term_runs_and_differs():
+    base = tiny_config()
+    with_reward = dataclasses.replace(base.behaviour, safe_reward=1.0)
+    agent, plain = Agent(dataclasses.replace(base, behaviour=with_reward)), Agent(base)
+    state = agent.init(jax.random.key(0))
+    batch = synthetic_batch(agent.config, jax.random.key(1))
+    posterior = jax.jit(agent.observe)(
+        state, batch["image"], batch["action"], batch["is_first"], jax.random.key(2)
+    )
+    new, metrics = jax.jit(agent.update_safe)(state, posterior, jax.random.key(3), batch)
+    old, _ = jax.jit(plain.update_safe)(state, posterior, jax.random.key(3), batch)
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    assert "safe/reward_return" in metrics
+    diffs = jax.tree.leaves(
+        jax.tree.map(
+            lambda a, b: float(jnp.abs(a - b).max()), new.safe_actor.params, old.safe_actor.params
+        )  # fmt: skip
+    )
+    assert max(diffs) > 0
