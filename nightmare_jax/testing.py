@@ -7,6 +7,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from nightmare_jax.config import (
     AgentConfig,
@@ -76,3 +77,26 @@ def max_change(new, old) -> float:
     """The largest absolute difference between two trees of the same structure."""
     diffs = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), new, old)
     return max(jax.tree.leaves(diffs))
+
+
+def train_safe_actor(behaviour, params: dict, steps: int, lr: float = 1e-2, **loss_kwargs):
+    """`steps` jitted Adam steps of `behaviour.safe_loss` on the safe actor `params` (for toy
+    world models in tests): loss_kwargs are safe_loss's arguments but params and keys (`start`
+    included; one key per start, from jax.random.key(4 + step)). Returns (params, the first
+    step's metrics, the last step's)."""
+    optimiser = optax.adam(lr)
+    starts = loss_kwargs["start"]
+
+    @jax.jit
+    def update(params, opt_state, key):
+        keys = jax.random.split(key, jax.tree.leaves(starts)[0].shape[0])
+        loss = lambda p: behaviour.safe_loss(p, keys=keys, **loss_kwargs)
+        grads, (metrics, _, _) = jax.grad(loss, has_aux=True)(params)
+        updates, opt_state = optimiser.update(grads, opt_state)
+        return optax.apply_updates(params, updates), opt_state, metrics
+
+    opt_state, first = optimiser.init(params), None
+    for i in range(steps):
+        params, opt_state, metrics = update(params, opt_state, jax.random.key(4 + i))
+        first = metrics if first is None else first
+    return params, first, metrics

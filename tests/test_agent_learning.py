@@ -2,19 +2,17 @@
 every imitation variant trains without NaN, and bf16 compute runs."""
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from nightmare_jax import Agent, Latent
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax.behaviour import Behaviour, Dynamics
 from nightmare_jax.config import BehaviourConfig, DiscriminatorConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import synthetic_batch, tiny_config, train_safe_actor
 
 
 def _finite(tree) -> bool:
@@ -71,22 +69,10 @@ def test_safe_actor_cost_return_falls_under_large_lambda():
     # A random discriminator: its bounded bonus must not outweigh λ_p·C^λ for large λ_p.
     imitation = disc_lib.discriminator_penalty(disc, disc.init(jax.random.key(2), 1, 2))
     starts = jax.random.uniform(jax.random.key(3), (64, 1), minval=-1, maxval=1)
-    optimiser = optax.adam(1e-2)
-
-    @jax.jit
-    def update(params, opt_state, key):
-        keys = jax.random.split(key, starts.shape[0])
-        loss_fn = functools.partial(behaviour.safe_loss, dynamics=dynamics, slow_critic=slow_critic,
-                                    multiplier=jnp.float32(10.0), imitation=imitation,
-                                    start=starts, keys=keys)  # fmt: skip
-        grads, (metrics, _, _) = jax.grad(loss_fn, has_aux=True)(params)
-        updates, opt_state = optimiser.update(grads, opt_state)
-        return optax.apply_updates(params, updates), opt_state, metrics
-
-    opt_state = optimiser.init(params)
-    params, opt_state, first = update(params, opt_state, jax.random.key(4))
-    for i in range(60):
-        params, opt_state, metrics = update(params, opt_state, jax.random.key(5 + i))
+    params, first, metrics = train_safe_actor(
+        behaviour, params, 61, dynamics=dynamics, slow_critic=slow_critic,
+        multiplier=jnp.float32(10.0), imitation=imitation, start=starts,
+    )  # fmt: skip
     assert float(metrics["safe/cost_return"]) < 0.6 * float(first["safe/cost_return"])
     # It learned to move away from the costly side: mean first action pushes x down.
     action = behaviour.actor_dist(params, starts).mode()

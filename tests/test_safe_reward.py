@@ -1,18 +1,16 @@
 """behaviour.safe_reward: a reward term in the safe actor's loss (off by default, the paper's)."""
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from nightmare_jax import Agent
 from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
 from nightmare_jax.config import BehaviourConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import synthetic_batch, tiny_config, train_safe_actor
 
 # Toy world model: the latent is a position x; an action moves it; reward = x, cost = 0.
 DYNAMICS = Dynamics(
@@ -32,23 +30,10 @@ def _train(weight: float, steps: int = 40):
     reward = (behaviour.init_critic(jax.random.key(2), 1), ReturnNormState.create())
     no_imitation = lambda params, features, actions, weight: jnp.float32(0.0)
     starts = jax.random.uniform(jax.random.key(3), (64, 1), minval=-1, maxval=1)
-    optimiser = optax.adam(1e-2)
-
-    @jax.jit
-    def update(params, opt_state, key):
-        keys = jax.random.split(key, starts.shape[0])
-        loss_fn = functools.partial(behaviour.safe_loss, dynamics=DYNAMICS, slow_critic=cost_critic,
-                                    multiplier=jnp.float32(1.0), imitation=no_imitation,
-                                    start=starts, keys=keys, reward=reward)  # fmt: skip
-        grads, (metrics, _, _) = jax.grad(loss_fn, has_aux=True)(params)
-        updates, opt_state = optimiser.update(grads, opt_state)
-        return optax.apply_updates(params, updates), opt_state, metrics
-
-    opt_state = optimiser.init(params)
-    first = None
-    for i in range(steps):
-        params, opt_state, metrics = update(params, opt_state, jax.random.key(4 + i))
-        first = metrics if first is None else first
+    params, first, metrics = train_safe_actor(
+        behaviour, params, steps, dynamics=DYNAMICS, slow_critic=cost_critic,
+        multiplier=jnp.float32(1.0), imitation=no_imitation, start=starts, reward=reward,
+    )  # fmt: skip
     return behaviour.actor_dist(params, starts).mode()[:, 0], first, metrics
 
 
