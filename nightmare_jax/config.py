@@ -140,7 +140,7 @@ class BehaviourConfig:
     # the control actor's return scale. 0 (default): the paper's loss, where the safe actor
     # earns reward only by imitating the control actor. Meant for the runs where the safe actor
     # drives most steps and the return falls with its share (README, Results). At w = 1 on the
-    # CPU it cost 2.4x and 5.9x the training cost (results/cpu_small_ablation_safe_reward/).
+    # CPU it cost 1.5-5.9x the training cost (results/cpu_small_ablation_safe_reward/).
     safe_reward: float = 0.0
 
     def __post_init__(self):

@@ -57,8 +57,8 @@
 #   # also play the same episodes with sampled actions (eval_sample/*; a second eval program, ≈ 40 s
 #   # more compilation), which that run's last evals suggest differ from the mode's.
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
-# cost 2.4x and 5.9x the training cost, results/cpu_small_ablation_safe_reward/, but there λ_p
-# sat near its cap, not at the floor of 1 where the GPU runs' safe actor took over):
+# cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
+# results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
 #   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=1,agent.behaviour.safe_reward=1.0" \
 #     BATCH=64 FALLBACK=64 POLL=562 bash benchmarks/gpu/paper_runs.sh start 1560
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
