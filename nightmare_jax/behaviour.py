@@ -83,6 +83,10 @@ class ReturnNormState:
         """Zero-initialised percentiles."""
         return cls(jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
 
+    def scale(self, floor: float) -> jax.Array:
+        """The divisor of the control λ-returns: max(floor, P_high − P_low)."""
+        return jnp.maximum(floor, self.high - self.low)
+
 
 def lambda_return(
     reward: jax.Array, discount: jax.Array, value: jax.Array, lam: float
@@ -334,9 +338,11 @@ class Behaviour:
         )
         decay = c.return_norm_decay
         batch_low, batch_high = percentiles(flat, (c.return_norm_low, c.return_norm_high))
-        low = decay * norm.low + (1 - decay) * batch_low
-        high = decay * norm.high + (1 - decay) * batch_high
-        scale = jnp.maximum(c.return_norm_floor, high - low)
+        new_norm = ReturnNormState(
+            decay * norm.low + (1 - decay) * batch_low,
+            decay * norm.high + (1 - decay) * batch_high,
+        )
+        scale = new_norm.scale(c.return_norm_floor)
         loss = -jnp.mean(r.weight * (r.returns / scale + c.entropy * r.entropy))
         metrics = {
             "control/loss": loss,
@@ -345,7 +351,7 @@ class Behaviour:
             "control/return_scale": scale,
             "control/imag_reward": r.earned.mean(),
         }
-        return loss, (metrics, ReturnNormState(low, high), r.targets, r.trajectory)
+        return loss, (metrics, new_norm, r.targets, r.trajectory)
 
     def safe_loss(
         self,
@@ -377,7 +383,7 @@ class Behaviour:
         r = self._evaluate(params, dynamics, slow_critic, dynamics.cost, traj)
         penalty = imitation(params, r.features, r.trajectory.actions, r.weight)
         objective = jnp.mean(r.weight * (multiplier * r.returns - c.entropy * r.entropy))
-        metrics = {}
+        extra = {}
         if c.safe_reward > 0:
             if reward is None:
                 raise ValueError("behaviour.safe_reward > 0: safe_loss needs `reward`")
@@ -388,9 +394,9 @@ class Behaviour:
             reward_returns = self._returns(
                 dynamics, reward_critic, dynamics.reward, r.trajectory, r.features
             )[2]
-            scale = jax.lax.stop_gradient(jnp.maximum(c.return_norm_floor, norm.high - norm.low))
+            scale = jax.lax.stop_gradient(norm.scale(c.return_norm_floor))
             objective = objective - c.safe_reward * jnp.mean(r.weight * reward_returns / scale)
-            metrics["safe/reward_return"] = reward_returns[0].mean()
+            extra["safe/reward_return"] = reward_returns[0].mean()
         loss = objective + c.imitation_scale * penalty
         metrics = {
             "safe/loss": loss,
@@ -398,7 +404,7 @@ class Behaviour:
             "safe/cost_return": r.returns[0].mean(),
             "safe/imitation": penalty,
             "safe/imag_cost": r.earned.mean(),
-            **metrics,
+            **extra,
         }
         return loss, (metrics, r.targets, r.trajectory)
 

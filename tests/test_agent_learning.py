@@ -12,7 +12,7 @@ from nightmare_jax import Agent, Latent
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax.behaviour import Behaviour, Dynamics
 from nightmare_jax.config import BehaviourConfig, DiscriminatorConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config, train_safe_actor
+from nightmare_jax.testing import max_change, synthetic_batch, tiny_config, train_safe_actor
 
 
 def _finite(tree) -> bool:
@@ -95,9 +95,7 @@ def test_imitation_variant_trains_without_nan(imitation):
     bad = {k: float(v) for k, v in metrics.items() if not np.isfinite(float(v))}
     assert not bad, bad
     assert _finite(new.safe_actor.params) and _finite(new.cost_critic.params)
-    moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), new.safe_actor.params,
-                         state.safe_actor.params)  # fmt: skip
-    assert max(jax.tree.leaves(moved)) > 0
+    assert max_change(new.safe_actor.params, state.safe_actor.params) > 0
     if imitation == "none":
         assert float(metrics["safe/imitation"]) == 0.0
 

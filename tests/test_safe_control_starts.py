@@ -9,7 +9,7 @@ import pytest
 
 from nightmare_jax import Agent
 from nightmare_jax.config import BehaviourConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import max_change, synthetic_batch, tiny_config
 
 
 def _agent(fraction: float) -> Agent:
@@ -63,12 +63,7 @@ def test_update_runs_and_differs_from_replay_starts(setup):
     new, metrics = jax.jit(agent.update_safe)(state, posterior, key, batch)
     old, _ = jax.jit(plain.update_safe)(state, posterior, key, batch)
     assert all(np.isfinite(float(v)) for v in metrics.values())
-    diffs = jax.tree.leaves(
-        jax.tree.map(
-            lambda a, b: float(jnp.abs(a - b).max()), new.safe_actor.params, old.safe_actor.params
-        )
-    )
-    assert max(diffs) > 0  # other starts, another gradient
+    assert max_change(new.safe_actor.params, old.safe_actor.params) > 0  # another gradient
 
 
 def test_config_refuses_bad_values():

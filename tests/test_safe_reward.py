@@ -10,7 +10,7 @@ import pytest
 from nightmare_jax import Agent
 from nightmare_jax.behaviour import Behaviour, Dynamics, ReturnNormState
 from nightmare_jax.config import BehaviourConfig
-from nightmare_jax.testing import synthetic_batch, tiny_config, train_safe_actor
+from nightmare_jax.testing import max_change, synthetic_batch, tiny_config, train_safe_actor
 
 # Toy world model: the latent is a position x; an action moves it; reward = x, cost = 0.
 DYNAMICS = Dynamics(
@@ -65,9 +65,4 @@ def test_agent_update_with_the_reward_term_runs_and_differs():
     old, _ = jax.jit(plain.update_safe)(state, posterior, jax.random.key(3), batch)
     assert all(np.isfinite(float(v)) for v in metrics.values())
     assert "safe/reward_return" in metrics
-    diffs = jax.tree.leaves(
-        jax.tree.map(
-            lambda a, b: float(jnp.abs(a - b).max()), new.safe_actor.params, old.safe_actor.params
-        )  # fmt: skip
-    )
-    assert max(diffs) > 0
+    assert max_change(new.safe_actor.params, old.safe_actor.params) > 0
