@@ -15,9 +15,11 @@ import math
 import os
 import shutil
 import sys
+import threading
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import yaml
 
@@ -165,6 +167,37 @@ HOST_ONLY_KEYS = (
 )
 
 
+class EvalWarmup:
+    """A background thread that compiles (by running once) the eval programs; `wait()` joins it
+    and re-raises what it raised, so a failing eval fails where the eval would have run."""
+
+    def __init__(self, play):
+        self._error = None
+        self._thread = None
+        if play is not None:
+            self._thread = threading.Thread(target=self._run, args=(play,), daemon=True)
+            self._thread.start()
+
+    def _run(self, play) -> None:
+        try:
+            play()
+        except BaseException as err:  # handed to the main thread by wait()
+            self._error = err
+
+    def join(self) -> None:
+        """Wait for the thread to end; keep what it raised for `wait`."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+
+    def wait(self) -> None:
+        """`join`, then re-raise what the thread raised."""
+        self.join()
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+
 class Run:
     """The built pieces of one run: envs, agents, the compiled epoch and eval functions."""
 
@@ -207,6 +240,7 @@ class Run:
         # the run's mode and eval bound, the one compare_modes runs for every mode, latch and
         # threshold: in one process it compiles once for all.
         self._selectable = {}
+        self._warmed = set()  # eval_fn_for's `explore` values that warm_evals has run
         if cfg.policy == "random":
             self.eval_fn = evaluate_lib.make_eval(
                 self.eval_env, self.eval_agent, "random", cfg.episode_steps
@@ -257,6 +291,32 @@ class Run:
                 self.eval_env, agent, self.cfg.episode_steps, explore
             )
         return self._selectable[graph, explore]
+
+    def eval_actions(self, cfg: config_lib.RunConfig) -> list[bool]:
+        """`explore` of each eval program `train` calls at every eval (`eval_fn_for`)."""
+        if cfg.policy == "random" or cfg.eval_actions == "mode":
+            return [False]
+        return [True] if cfg.eval_actions == "sample" else [False, True]
+
+    def warm_evals(self, cfg: config_lib.RunConfig, state: loop_lib.LoopState) -> EvalWarmup:
+        """Compile the run's eval programs in a thread beside the first epoch's compilation (on a
+        GPU host the first eval's ≈ 40 s per program otherwise comes after the first epoch's
+        ≈ 135 s). Each program plays one eval round on a copy of `state`'s device-0 agent,
+        taken here, before the epoch may donate `state`; its result is dropped. A program this
+        Run already ran (a second `train` of the same config in one process) is skipped."""
+        todo = [explore for explore in self.eval_actions(cfg) if explore not in self._warmed]
+        self._warmed.update(todo)
+        if not todo:
+            return EvalWarmup(None)
+        agent_state = jax.tree.map(lambda x: jnp.copy(x[0]), state.agent_state)
+        key = eval_key(cfg.seed, 0, 0)
+        fns = [self.eval_fn_for(explore) for explore in todo]
+
+        def play():
+            for fn in fns:
+                jax.block_until_ready(fn(agent_state, key))
+
+        return EvalWarmup(play)
 
     def _make_epoch(self, agent: Agent):
         return parallel.pmap(
@@ -453,6 +513,8 @@ def train(cfg: config_lib.RunConfig) -> dict:
     def elapsed() -> float:
         return elapsed_before + time.perf_counter() - started
 
+    # The eval programs compile in a thread while the first epoch compiles (and runs).
+    warmup = run.warm_evals(cfg, state) if step < cfg.steps else EvalWarmup(None)
     try:
         while step < cfg.steps:
             epoch, look = run.epoch_at(step)
@@ -493,6 +555,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
             last = step >= cfg.steps or timed_out
             if _crossed(before, step, cfg.eval_every) or last:
                 eval_start = time.perf_counter()
+                warmup.wait()
                 eval_fn = run.eval_fn_for(cfg.eval_actions == "sample")
                 last_eval, recording = run.evaluate(cfg, state, step, eval_fn)
                 if cfg.eval_actions == "both" and cfg.policy != "random":  # and sampled
@@ -511,6 +574,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 )
                 break
     finally:
+        warmup.join()  # a run that stops early leaves no compile running behind it
         logger.close()
         checkpointer.close()
     summary = summarise_run(cfg, wall, last_eval, elapsed()) if chief else {}

@@ -231,6 +231,33 @@ def test_sampled_eval_program_samples_the_actions(resume_runs):
     assert run.eval_fn_for(False) is run.eval_fn
 
 
+def test_eval_warmup_compiles_the_eval_once(runs):
+    """train() compiles the eval program in a thread beside the first epoch (Run.warm_evals):
+    the evals that follow reuse that compile (one entry in the jit cache: the warm-up's copy of
+    the agent has the shardings the evals' agent has), and the Run remembers it is warm."""
+    from experiments import config, train
+
+    cfg = config.compose([*DEBUG, "steps=2048", f"logdir={runs[0]}", "video=false"])
+    run = train.build_run(cfg)
+    assert run._warmed == {False}
+    assert run.selectable_eval(explore=False)._cache_size() == 1
+    assert run.eval_actions(dataclasses.replace(cfg, eval_actions="both")) == [False, True]
+
+
+def test_eval_warmup_hands_its_error_to_the_eval():
+    from experiments.train import EvalWarmup
+
+    def fail():
+        raise RuntimeError("eval program failed")
+
+    warmup = EvalWarmup(fail)
+    warmup.join()  # the finally path: waits, raises nothing
+    with pytest.raises(RuntimeError, match="eval program failed"):
+        warmup.wait()
+    warmup.wait()  # raised once
+    EvalWarmup(None).wait()
+
+
 def test_compare_modes_lookahead_settings_are_checked():
     from experiments.compare_modes import lookahead_row, parse_lookahead
 
