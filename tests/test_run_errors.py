@@ -86,6 +86,11 @@ class _StubRun:
     def eval_fn_for(self, explore):
         return None
 
+    def warm_evals(self, cfg, state):  # nothing to compile
+        from experiments import train
+
+        return train.EvalWarmup(None)
+
     def evaluate(self, cfg, state, step, eval_fn=None):
         return {"eval/return": 1.0, "eval/cost": 0.0}, None
 

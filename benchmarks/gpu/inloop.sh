@@ -16,6 +16,10 @@
 # (float32) and 1.79 ms (bf16 unrolled) per decision, 561 / 418 kernels. Every kernel ran inside
 # a command buffer (CUDA graph), so the trace had no per-scope names. For the per-scope split, run
 # the same with graphs off: XLA_FLAGS=--xla_gpu_enable_command_buffer= SHORT=1 ONLY_N=1024 ...
+# Both ran in a later H100 loan the same day: the full sweep (429 s;
+# lookahead_h15_h100_inloop_full.json, lookahead_h5_h30_h100_inloop.json: in the loop 0.720 ms at
+# N = 1, 2.73 / 1.77 ms at N = 1,024) and graphs off (lookahead_h15_n1024_h100_nocmdbuf_profile.json:
+# 0.4-0.6 ms slower per decision; the trace names the loop body only as while/body).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # SHORT=1 (a call of ≈ 430 s, for a loan with little device time left): the first sweep without
