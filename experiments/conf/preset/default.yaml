@@ -3,6 +3,12 @@
 num_envs: 32
 image_size: 64
 action_repeat: 2
+# 32 eval episodes, played side by side (one round): 4× the run-level default of 8, which the
+# 1e6-step runs evaluated with (a single 200-cost episode moved an 8-episode mean by 25, the
+# whole budget). On a GPU an eval round is latency-bound (≈ 1.3–1.7 s for 8 envs on an H200), so
+# 32 envs should take about as long (not yet timed); only what is measured changes, not training.
+eval_envs: 32
+eval_episodes: 32
 agent:
   # Batch 64 × 64 at train ratio 64 (one update per lockstep step of 32 envs × action repeat 2) with
   # bfloat16 activations (parameters, losses, optimiser in float32): 545 env steps/s on one H100
