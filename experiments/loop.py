@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from experiments import foresight as foresight_lib
 from experiments import replay as replay_lib
 from nightmare_jax import lagrange
 
@@ -49,6 +50,8 @@ class LoopState:
     episode_return: jax.Array  # f32[N], running sums of the unfinished episodes
     episode_cost: jax.Array  # f32[N]
     episode_safe: jax.Array  # f32[N], steps the safe actor acted
+    # The shield's last predictions and the costs since (foresight.Foresight, [rows, N]).
+    foresight: Any = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +77,9 @@ class LoopSpec:
     early_ratio: float = 0.0
     early_steps: int = 0
     late_ratio: float = 0.0
+    # Rows of the foresight registers: the longest training look-ahead H (both stages of a
+    # late_lookahead schedule); 0: no foresight metrics (policy control or random).
+    foresight_rows: int = 0
 
     @property
     def scheduled(self) -> bool:
@@ -141,6 +147,9 @@ def make_spec(cfg, num_devices: int) -> LoopSpec:
     else:
         collect, updates = max(1, round(1 / updates_per_collect)), 1
     iterations = max(1, -(-cfg.log_every // (collect * per_collect)))  # ceil
+    late = cfg.late_lookahead_config()
+    horizons = [cfg.agent.lookahead.horizon] + ([late.horizon] if late is not None else [])
+    foresight_rows = max(horizons) if cfg.policy == "shield" else 0
     return LoopSpec(
         mode=cfg.policy,
         num_devices=num_devices,
@@ -157,6 +166,7 @@ def make_spec(cfg, num_devices: int) -> LoopSpec:
         early_ratio=float(cfg.early_train_ratio) if scheduled else 0.0,
         early_steps=int(cfg.early_steps) if scheduled else 0,
         late_ratio=float(cfg.train_ratio) if scheduled else 0.0,
+        foresight_rows=foresight_rows,
     )
 
 
@@ -184,6 +194,7 @@ def init_state(env, agent, spec: LoopSpec, capacity_per_env: int, window: int, a
         episode_return=zeros,
         episode_cost=zeros,
         episode_safe=zeros,
+        foresight=foresight_lib.Foresight.init(max(spec.foresight_rows, 1), n),
     )
 
 
@@ -223,6 +234,7 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         kept = {k: info[k] for k in ("shield/use_safe", "shield/cost_sum")}
         return action, carry, {**kept, "shield/forced": forced}
 
+    prefilling = jnp.asarray(True)
     if spec.mode == "random":
         action, carry, info = random_policy(state.policy_carry)
     else:
@@ -256,6 +268,21 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         "episode/cost": jnp.sum(done * episode_cost),
         "episode/safe_frac": jnp.sum(done * episode_safe) / spec.episode_steps,
     }
+    foresight = state.foresight
+    if spec.mode == "shield" and spec.foresight_rows:
+        look = agent.config.lookahead
+        foresight, sums = foresight_lib.step(
+            foresight,
+            horizon=look.horizon,
+            bound=look.bound,
+            cost_sum=info["shield/cost_sum"],
+            cost_now=env_state.cost,
+            use_safe=info["shield/use_safe"],
+            counts=jnp.broadcast_to(~prefilling, (n,)),
+            next_cost=new.cost,
+            next_first=new.is_first,
+        )
+        metrics.update({f"foresight/{k}": v for k, v in sums.items()})
     state = state.replace(
         env_state=new,
         policy_carry=carry,
@@ -267,6 +294,7 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         episode_return=episode_return,
         episode_cost=episode_cost,
         episode_safe=episode_safe,
+        foresight=foresight,
     )
     return state, metrics
 
@@ -352,8 +380,12 @@ def _reduce_metrics(spec: LoopSpec, state: LoopState, collected: dict, trained) 
     count = sums.pop("episode/count")
     metrics = {k: v / jnp.maximum(count, 1.0) for k, v in sums.items()}
     metrics["episode/count"] = count
+    windows = {k: collected[k].sum() for k in collected if k.startswith("foresight/")}
+    if windows:  # the shield's foresight over the epoch's completed windows, all devices
+        windows = jax.lax.psum(windows, AXIS)
+        metrics.update(foresight_lib.metrics({k.split("/", 1)[1]: v for k, v in windows.items()}))
     for k, v in collected.items():
-        if not k.startswith("episode/"):
+        if not k.startswith(("episode/", "foresight/")):
             metrics[k] = jax.lax.pmean(v.mean(), AXIS)
     if spec.mode != "shield":
         metrics.pop("shield/cost_sum")

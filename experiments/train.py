@@ -27,6 +27,7 @@ import envs
 from experiments import checkpoint as checkpoint_lib
 from experiments import config as config_lib
 from experiments import evaluate as evaluate_lib
+from experiments import foresight as foresight_lib
 from experiments import loop as loop_lib
 from experiments.logger import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, Logger, read_metrics
 from nightmare_jax import Agent, parallel
@@ -532,6 +533,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
             before, step = step, int(metrics.pop("step"))
             if metrics.get("episode/count", 0) == 0:
                 metrics = {k: v for k, v in metrics.items() if not k.startswith("episode/")}
+            metrics = foresight_lib.drop_empty(metrics)
             metrics["perf/env_steps_per_s"] = spec.env_steps_per_epoch / seconds
             metrics["perf/updates_per_s"] = metrics.get("train/updated", 0.0) / seconds
             metrics["perf/epoch_seconds"] = seconds

@@ -231,6 +231,20 @@ def test_sampled_eval_program_samples_the_actions(resume_runs):
     assert run.eval_fn_for(False) is run.eval_fn
 
 
+def test_training_scores_the_shields_foresight(runs):
+    """Every epoch after the prefill scores the look-ahead's completed windows (foresight.py; its
+    arithmetic is test_foresight.py's): the counts add up, and the means obey what any mean of
+    |C_sum − realised| must (at least the gap between the two means)."""
+    scored = [r for r in _records(runs[0]) if r.get("shield/windows", 0) > 0]
+    assert len(scored) >= 2
+    for r in scored:
+        assert r["shield/realised_cost"] >= 0 and r["shield/predicted_cost"] >= 0
+        gap = abs(r["shield/predicted_cost"] - r["shield/realised_cost"])
+        assert r["shield/abs_error"] >= gap - 1e-4
+        assert 0.0 <= r["shield/control_windows"] <= 1.0
+        assert not any(k.startswith("shield/_") for k in r)
+
+
 def test_eval_warmup_compiles_the_eval_once(runs):
     """train() compiles the eval program in a thread beside the first epoch (Run.warm_evals):
     the evals that follow reuse that compile (one entry in the jit cache: the warm-up's copy of
