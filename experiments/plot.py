@@ -79,12 +79,18 @@ def plot_runs(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
     return finish_figure(fig, (ax_return, ax_cost), title, out)
 
 
-# (metrics key, panel title, log scale): what the shield and the safe actor did, per epoch line
+# (metrics keys, panel title, log scale): what the shield and the safe actor did, per epoch line;
+# a panel's second key is drawn dotted in the same colour.
 DIAGNOSTICS = (
-    ("shield/safe_frac", "safe actor's share of training steps", False),
-    ("shield/cost_sum", "look-ahead C_sum per decision (control actor)", False),
-    ("lagrange/lambda", "λ_p", True),
-    ("disc/accuracy", "discriminator accuracy (0.5: imitated)", False),
+    (("shield/safe_frac",), "safe actor's share of training steps", False),
+    (("shield/cost_sum",), "look-ahead C_sum per decision (control actor)", False),
+    (
+        ("shield/predicted_cost", "shield/realised_cost"),
+        "C_sum (solid) and the cost then incurred (dotted)",
+        False,
+    ),
+    (("lagrange/lambda",), "λ_p", True),
+    (("disc/accuracy",), "discriminator accuracy (0.5: imitated)", False),
 )
 
 
@@ -96,12 +102,13 @@ def plot_diagnostics(run_dirs: list[str], out: str) -> str:
     for index, run_dir in enumerate(run_dirs):
         # Epoch lines before the first update carry zeros for the agent's metrics.
         lines = [r for r in read_metrics(run_dir) if r.get("train/updates", 1) > 0]
-        for ax, (key, _, _) in zip(axes, DIAGNOSTICS, strict=True):
-            steps, values = _series(lines, key)
-            if steps:
-                ax.plot(
-                    steps, values, color=f"C{index % 10}", linewidth=1, label=run_label(run_dir)
-                )
+        for ax, (keys, _, _) in zip(axes, DIAGNOSTICS, strict=True):
+            for order, key in enumerate(keys):
+                steps, values = _series(lines, key)
+                if steps:
+                    style = dict(linestyle=":" if order else "-", color=f"C{index % 10}")
+                    label = run_label(run_dir) if not order else None
+                    ax.plot(steps, values, linewidth=1, label=label, **style)
     for ax, (_, title, log) in zip(axes, DIAGNOSTICS, strict=True):
         ax.set(title=title, xlabel="env steps")
         if log and ax.lines:

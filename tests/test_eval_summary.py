@@ -119,6 +119,8 @@ def test_diagnostics_plot_skips_the_lines_before_the_first_update(tmp_path, monk
         {"step": 10, "train/updates": 4.0, "shield/safe_frac": 0.25, "lagrange/lambda": 2.0},
         {"step": 15, "train/updates": 8.0, "shield/safe_frac": 0.5, "lagrange/lambda": 4.0},
     ]
+    for line, (predicted, realised) in zip(lines[1:], [(3.0, 1.0), (2.0, 0.5)], strict=True):
+        line.update({"shield/predicted_cost": predicted, "shield/realised_cost": realised})
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
     drawn = {}
 
@@ -129,8 +131,11 @@ def test_diagnostics_plot_skips_the_lines_before_the_first_update(tmp_path, monk
     with monkeypatch.context() as patch:
         patch.setattr(plot, "finish_figure", capture)
         plot.plot_diagnostics([str(tmp_path)], str(tmp_path / "x.png"))
-    panels = dict(zip([key for key, _, _ in plot.DIAGNOSTICS], drawn["axes"], strict=True))
+    panels = dict(zip([keys[0] for keys, _, _ in plot.DIAGNOSTICS], drawn["axes"], strict=True))
     (safe,) = panels["shield/safe_frac"].lines
+    predicted, realised = panels["shield/predicted_cost"].lines  # the foresight: two lines
+    assert list(predicted.get_ydata()) == [3.0, 2.0] and list(realised.get_ydata()) == [1.0, 0.5]
+    assert realised.get_linestyle() == ":" and realised.get_color() == predicted.get_color()
     assert list(safe.get_xdata()) == [10, 15] and list(safe.get_ydata()) == [0.25, 0.5]
     assert panels["lagrange/lambda"].get_yscale() == "log"
     assert not panels["disc/accuracy"].lines  # a metric the run lacks: no line
@@ -139,6 +144,6 @@ def test_diagnostics_plot_skips_the_lines_before_the_first_update(tmp_path, monk
     with monkeypatch.context() as patch:
         patch.setattr(plot, "finish_figure", capture)
         plot.plot_diagnostics([str(tmp_path)], str(tmp_path / "x.png"))
-    assert drawn["axes"][2].get_yscale() == "symlog"
+    assert drawn["axes"][3].get_yscale() == "symlog"
     assert plot.main([str(tmp_path), "--diagnostics"]) == 0
     assert matplotlib.image.imread(tmp_path / "diagnostics.png").shape[1] > 1000
