@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from nightmare_jax import shield as shield_lib
+
 # Per-step sums that `metrics` turns into the epoch's figures (each over completed windows).
 SUM_KEYS = (
     "count",
@@ -85,7 +87,9 @@ def step(
     done = horizon - 1  # the row made H - 1 steps ago now holds the costs of obs t .. t+H
     p, r, v = predicted[done], realised[done], valid[done].astype(jnp.float32)
     c = v * control[done].astype(jnp.float32)
-    alarm, real_alarm = (p > bound).astype(jnp.float32), (r > bound).astype(jnp.float32)
+    # The hand-over rule's alarm (C_sum > b_s), and the same test on the cost that came.
+    alarm = shield_lib.alarm(p, bound).astype(jnp.float32)
+    real_alarm = shield_lib.alarm(r, bound).astype(jnp.float32)
     sums = {
         "count": v.sum(),
         "pred": (v * p).sum(),

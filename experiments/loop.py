@@ -234,7 +234,6 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         kept = {k: info[k] for k in ("shield/use_safe", "shield/cost_sum")}
         return action, carry, {**kept, "shield/forced": forced}
 
-    prefilling = jnp.asarray(True)
     if spec.mode == "random":
         action, carry, info = random_policy(state.policy_carry)
     else:

@@ -294,7 +294,8 @@ class Run:
         return self._selectable[graph, explore]
 
     def eval_actions(self, cfg: config_lib.RunConfig) -> list[bool]:
-        """`explore` of each eval program `train` calls at every eval (`eval_fn_for`)."""
+        """`explore` of each eval program `train` calls at every eval (`eval_fn_for`), in order:
+        the first gives `eval/*`, a second (`both`) the sampled `eval_sample/*`."""
         if cfg.policy == "random" or cfg.eval_actions == "mode":
             return [False]
         return [True] if cfg.eval_actions == "sample" else [False, True]
@@ -558,10 +559,10 @@ def train(cfg: config_lib.RunConfig) -> dict:
             if _crossed(before, step, cfg.eval_every) or last:
                 eval_start = time.perf_counter()
                 warmup.wait()
-                eval_fn = run.eval_fn_for(cfg.eval_actions == "sample")
-                last_eval, recording = run.evaluate(cfg, state, step, eval_fn)
-                if cfg.eval_actions == "both" and cfg.policy != "random":  # and sampled
-                    sampled, _ = run.evaluate(cfg, state, step, run.eval_fn_for(True))
+                first, *more = run.eval_actions(cfg)  # more: eval_actions=both's sampled run
+                last_eval, recording = run.evaluate(cfg, state, step, run.eval_fn_for(first))
+                for explore in more:
+                    sampled, _ = run.evaluate(cfg, state, step, run.eval_fn_for(explore))
                     last_eval.update(sample_metrics(sampled))
                 last_eval["perf/eval_seconds"] = time.perf_counter() - eval_start
                 logger.write({"step": step, **last_eval})

@@ -86,6 +86,11 @@ class _StubRun:
     def eval_fn_for(self, explore):
         return None
 
+    def eval_actions(self, cfg):  # the real choice of eval programs
+        from experiments import train
+
+        return train.Run.eval_actions(self, cfg)
+
     def warm_evals(self, cfg, state):  # nothing to compile
         from experiments import train
 
