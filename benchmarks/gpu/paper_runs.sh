@@ -56,6 +56,13 @@
 #   # fit one loan after the start. Add eval_actions=both to a next run's overrides: its evals then
 #   # also play the same episodes with sampled actions (eval_sample/*; a second eval program, ≈ 40 s
 #   # more compilation), which that run's last evals suggest differ from the mode's.
+# The second seed (2026-12-22, results/point_circle1_1e6_seed2_h100/; the call named nvidia-h200
+# and got an H100, first start ≈ 27 s; 1,596 s of the loan held in three calls):
+#   S=1480; nvidia-smi | grep -q H200 && S=1560
+#   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=2,eval_actions=both" \
+#     BATCH=64 FALLBACK=64 POLL=562 bash benchmarks/gpu/paper_runs.sh start $S
+#   # then `poll 565` and `finish 540`: 957,440 env steps in 1,450 s of epochs (721 env steps/s),
+#   # 1,502 s with evals; the time limit stopped it.
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
 # cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
 # results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
@@ -90,7 +97,7 @@ copy() {  # the metrics of every run so far, and the end of its log
     run=$(cat $ROOT/$name.current)
     mkdir -p $OUT/$name
     cp $ROOT/$run/metrics.jsonl $OUT/$name/ 2>/dev/null
-    for f in config.yaml summary.json curves.png agent.gif; do
+    for f in config.yaml summary.json curves.png diagnostics.png agent.gif; do
       cp $ROOT/$run/$f $OUT/$name/ 2>/dev/null
     done
     echo "== $run: $(wc -l < $ROOT/$run/metrics.jsonl 2>/dev/null) metric lines"
