@@ -9,6 +9,7 @@ writes to a temporary directory and renames it when complete).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax
@@ -91,21 +92,46 @@ class Checkpointer:
         self.manager.save(step, args=args, force=True)
         self.manager.wait_until_finished()
 
-    def restore(self, step: int, template):
+    def restore(self, step: int, template, optional: tuple[str, ...] = ()):
         """(state shaped and placed like `template`, meta dict) from the checkpoint at `step`.
 
-        Raises StateMismatch if the saved arrays or their tree differ from the template's.
+        `optional` names fields of a dataclass `template` (e.g. `LoopState.foresight`, which
+        only scores the shield's predictions) that a checkpoint written before they existed may
+        lack: such a checkpoint restores with those fields as the template has them, and
+        `meta["fresh_fields"]` lists them. Raises StateMismatch if the saved arrays or their tree
+        differ from the template's in anything else.
         """
+        try:
+            return self._restore(step, template)
+        except StateMismatch:
+            present = [f for f in optional if getattr(template, f, None) is not None]
+            if not present:
+                raise
+        # A checkpoint from before the optional fields: restore the rest (a StateMismatch from
+        # here names what else differs).
+        state, meta = self._restore(step, template, drop=present)
+        meta["fresh_fields"] = present
+        return state, meta
+
+    def _restore(self, step: int, template, drop: list[str] | tuple[str, ...] = ()):
+        """`restore` of every array but those under the dataclass fields `drop`, which keep the
+        template's values."""
         host_template = to_host(template)
-        args = ocp.args.Composite(
-            state=ocp.args.StandardRestore(host_template), meta=ocp.args.JsonRestore()
-        )
+        item = host_template
+        if drop:  # orbax matches trees by their keys: a dict of the other fields
+            item = {
+                f.name: getattr(host_template, f.name)
+                for f in dataclasses.fields(host_template)
+                if f.name not in drop
+            }
+        args = ocp.args.Composite(state=ocp.args.StandardRestore(item), meta=ocp.args.JsonRestore())
         try:
             restored = self.manager.restore(step, args=args)
         except ValueError as err:  # orbax: the trees differ (a field added or missing)
             raise StateMismatch(str(err).split("\nIf this mismatch")[0]) from None
-        _check_shapes(restored.state, host_template)
-        return like(restored.state, template), dict(restored.meta)
+        _check_shapes(restored.state, item)
+        host = dataclasses.replace(host_template, **restored.state) if drop else restored.state
+        return like(host, template), dict(restored.meta)
 
     def close(self) -> None:
         """Finish pending writes and release the manager."""

@@ -26,6 +26,7 @@ from omegaconf import OmegaConf
 
 from experiments import checkpoint as checkpoint_lib
 from experiments import config as config_lib
+from experiments import loop as loop_lib
 from experiments import replay as replay_lib
 from experiments import train as train_lib
 from nightmare_jax import Agent, networks
@@ -64,7 +65,7 @@ def load(run_dir: str, step: int | None = None):
         raise SystemExit(problem)
     step = max(steps) if step is None else step
     run = train_lib.build_run(cfg)
-    state, _ = checkpointer.restore(step, run.init_state(cfg.seed))
+    state, _ = checkpointer.restore(step, run.init_state(cfg.seed), optional=loop_lib.FRESH_FIELDS)
     checkpointer.close()
     return cfg, run, state, step
 

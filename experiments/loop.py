@@ -54,6 +54,11 @@ class LoopState:
     foresight: Any = None
 
 
+# LoopState fields a checkpoint may lack (written before they existed) and still resume with
+# them fresh: they score or log, and never feed the agent's updates or actions.
+FRESH_FIELDS = ("foresight",)
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopSpec:
     """Static shape of the loop (hashable): how an epoch is cut into collection and updates."""

@@ -421,7 +421,7 @@ def _restore_branch(plan: InitPlan, template):
     """(state, meta) from the source's checkpoint at `plan.step`, into this run's `template`."""
     source = checkpoint_lib.Checkpointer(os.path.join(plan.source, "checkpoints"), None)
     try:
-        return source.restore(plan.step, template)
+        return source.restore(plan.step, template, optional=loop_lib.FRESH_FIELDS)
     except checkpoint_lib.StateMismatch as err:
         differ = ", ".join(plan.changed) or "none"
         raise config_lib.ConfigError(
@@ -465,7 +465,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     latest = checkpointer.latest_step() if resuming else None
     if latest is not None:
         try:
-            state, meta = checkpointer.restore(latest, state)
+            state, meta = checkpointer.restore(latest, state, optional=loop_lib.FRESH_FIELDS)
         except checkpoint_lib.StateMismatch as err:
             checkpointer.close()
             raise config_lib.ConfigError(
@@ -485,6 +485,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
         if chief:
             _start_branch_dir(cfg.logdir, plan)
     step = int(meta["step"])
+    fresh_fields = meta.pop("fresh_fields", [])
     logger = Logger(cfg.logdir, cfg.steps, start_step=step, enabled=chief, history=history)
     if plan is not None:
         changes = "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in plan.changed.items())
@@ -496,6 +497,11 @@ def train(cfg: config_lib.RunConfig) -> dict:
         logger.message(f"resuming {cfg.logdir} at env step {step}")
         if cfg.init_from:
             logger.message(f"init_from={cfg.init_from} ignored: this run has its own checkpoint")
+    if fresh_fields:
+        logger.message(
+            f"the checkpoint at env step {step} predates LoopState.{', '.join(fresh_fields)}: "
+            "started fresh (it only scores the shield; the agent and replay are restored)"
+        )
     logger.message(
         f"{cfg.env.name}: {cfg.num_envs} envs on {jax.device_count()} device(s) "
         f"({jax.devices()[0].device_kind}), {spec.env_steps_per_epoch} env steps per epoch, "

@@ -467,6 +467,44 @@ def test_restore_names_arrays_whose_shape_changed(tmp_path):
     ckpt.close()
 
 
+def test_restore_starts_optional_fields_fresh_for_older_checkpoints(tmp_path):
+    import jax.numpy as jnp
+    from flax import struct
+
+    from experiments import checkpoint, loop
+
+    @struct.dataclass
+    class Old:  # a state as an older version saved it
+        a: jnp.ndarray
+        b: dict
+
+    @struct.dataclass
+    class New:  # the same state with a field added since
+        a: jnp.ndarray
+        b: dict
+        extra: jnp.ndarray = None
+
+    ckpt = checkpoint.Checkpointer(str(tmp_path / "c"), keep=2)
+    ckpt.save(5, Old(a=jnp.arange(3.0), b={"c": jnp.ones((2, 2))}), {"step": 5})
+    template = New(a=jnp.zeros(3), b={"c": jnp.zeros((2, 2))}, extra=jnp.full(4, 7.0))
+    with pytest.raises(checkpoint.StateMismatch, match="extra"):  # not optional: refused
+        ckpt.restore(5, template)
+    state, meta = ckpt.restore(5, template, optional=("extra",))
+    assert isinstance(state, New) and meta == {"step": 5, "fresh_fields": ["extra"]}
+    assert state.a.tolist() == [0.0, 1.0, 2.0] and float(state.b["c"].sum()) == 4.0
+    assert state.extra.tolist() == [7.0] * 4  # the template's fresh value
+    # Anything else that differs is still refused, and named.
+    wrong = New(a=jnp.zeros(4), b={"c": jnp.zeros((2, 2))}, extra=jnp.zeros(4))
+    with pytest.raises(checkpoint.StateMismatch, match=r"\['a'\]: saved \(3,\), here \(4,\)"):
+        ckpt.restore(5, wrong, optional=("extra",))
+    # A checkpoint that has the field restores it as saved, and says nothing is fresh.
+    ckpt.save(6, New(a=jnp.ones(3), b={"c": jnp.ones((2, 2))}, extra=jnp.ones(4)), {"step": 6})
+    state, meta = ckpt.restore(6, template, optional=("extra",))
+    assert meta == {"step": 6} and state.extra.tolist() == [1.0] * 4
+    ckpt.close()
+    assert loop.FRESH_FIELDS == ("foresight",)
+
+
 def test_resume_refuses_a_checkpoint_that_does_not_fit(resume_runs, tmp_path):
     import jax.numpy as jnp
 
