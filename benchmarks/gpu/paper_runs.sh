@@ -63,6 +63,11 @@
 #     BATCH=64 FALLBACK=64 POLL=562 bash benchmarks/gpu/paper_runs.sh start $S
 #   # then `poll 565` and `finish 540`: 957,440 env steps in 1,450 s of epochs (721 env steps/s),
 #   # 1,502 s with evals; the time limit stopped it.
+# The next candidate (2026-12-22): the same with agent.lookahead.compare_safe=true (hand over only
+# to a safe actor predicted no costlier). On the CPU at H = 15 it cut training cost 66 % and 32 %
+# in two seeds and the safe actor's share of steps (results/cpu_small_ablation_compare_safe15/);
+# at paper scale the return falls with that share. Add ",agent.lookahead.compare_safe=true" to
+# the RUNS overrides above (seed 2 again gives the pair).
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
 # cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
 # results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
