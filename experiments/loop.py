@@ -273,7 +273,7 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         "episode/safe_frac": jnp.sum(done * episode_safe) / spec.episode_steps,
     }
     foresight = state.foresight
-    if spec.mode == "shield" and spec.foresight_rows:
+    if spec.foresight_rows:  # > 0 only for policy=shield (make_spec)
         look = agent.config.lookahead
         foresight, sums = foresight_lib.step(
             foresight,

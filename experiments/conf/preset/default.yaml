@@ -5,8 +5,9 @@ image_size: 64
 action_repeat: 2
 # 32 eval episodes, played side by side (one round): 4× the run-level default of 8, which the
 # 1e6-step runs evaluated with (a single 200-cost episode moved an 8-episode mean by 25, the
-# whole budget). On a GPU an eval round is latency-bound (≈ 1.3–1.7 s for 8 envs on an H200), so
-# 32 envs should take about as long (not yet timed); only what is measured changes, not training.
+# whole budget). Timed on an H100 (results/point_circle1_1e6_seed2_h100/): 3.3–3.7 s per eval
+# with eval_actions=both (32 mode + 32 sampled episodes), against 1.3–1.7 s for 8 mode-only
+# episodes on an H200 earlier; ≈ 35 s of a 1e6 run. Only what is measured changes, not training.
 eval_envs: 32
 eval_episodes: 32
 agent:
