@@ -68,6 +68,10 @@
 # in two seeds and the safe actor's share of steps (results/cpu_small_ablation_compare_safe15/);
 # at paper scale the return falls with that share. Add ",agent.lookahead.compare_safe=true" to
 # the RUNS overrides above (seed 2 again gives the pair).
+#   Run on 2026-12-23 (results/point_circle1_1e6_seed2_compare_safe_h100/; an H100, so S=1480;
+#   POLL=555, then `finish 555`): 911,360 env steps in 1,442 s of epochs (716 env steps/s; the
+#   first epoch 181 s, 48 s more than the paper rule's), eval 34.4 / 3.0 over the last 10 %,
+#   training cost 23,390 (2.3x the paper rule's, all before 205k).
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
 # cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
 # results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
@@ -75,8 +79,12 @@
 #     BATCH=64 FALLBACK=64 POLL=562 bash benchmarks/gpu/paper_runs.sh start 1560
 [ -n "$LOCAL" ] || source benchmarks/gpu/setup.sh  # LOCAL=1: a dry run here, with the venv's python
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
 ROOT=${ROOT:-/tmp/runs}
+# `start` records its RUNS in $ROOT/runs; the later phases (poll, probe, finish) read them from
+# there unless RUNS is given. (On 2026-12-23 a `poll` without RUNS fell back to the default list,
+# found no such runs and copied nothing for 565 s while the started run went on.)
+if [ -z "${RUNS:-}" ] && [ "${1:-}" != start ] && [ -s $ROOT/runs ]; then RUNS=$(cat $ROOT/runs); fi
+RUNS=${RUNS:-"point_circle1:shield car_circle1:shield"}
 PAPER="preset=default steps=1000000 replay_capacity=500000 checkpoint_every=10000000"
 PAPER="$PAPER keep_checkpoints=1"
 COMMON=${COMMON:-$PAPER}  # LOCAL dry runs pass a small preset here
@@ -98,7 +106,7 @@ launch() {  # env:policy[:overrides] batch
 copy() {  # the metrics of every run so far, and the end of its log
   for spec in $RUNS; do
     name=$(name_of "$spec")
-    [ -f $ROOT/$name.current ] || continue
+    [ -f $ROOT/$name.current ] || { echo "!! no run $name under $ROOT (RUNS as at start?)"; continue; }
     run=$(cat $ROOT/$name.current)
     mkdir -p $OUT/$name
     cp $ROOT/$run/metrics.jsonl $OUT/$name/ 2>/dev/null
@@ -133,6 +141,7 @@ poll() {  # until this call has run $1 seconds
 case $1 in
   start)
     mkdir -p $ROOT && echo "${2:?time limit in seconds}" > $ROOT/time_limit
+    echo "$RUNS" > $ROOT/runs
     for spec in $RUNS; do launch $spec ${BATCH:-64}; done
     poll ${POLL:-565} ;;
   poll) poll ${2:-575} ;;

@@ -7,6 +7,9 @@
 # .whl/ stay under the device tool's 64 MiB (with results/ at 19 MiB, the studio wheel's 8.7 MiB
 # tipped it over on 2026-12-17; on 2026-12-21 the tree's 28.6 MB left 1.2 MB with pillow's
 # 7.1 MB wheel, and 8.6 MB without it and protobuf's).
+# pyopengl (3.1 MB) is dropped too: on an H100 loan (2026-12-23) mujoco, mujoco.mjx, distrax,
+# hydra, tensorboardX, imageio and tqdm imported without it, and a 911k-env-step training run
+# with its GIF ran to the end (results/point_circle1_1e6_seed2_compare_safe_h100/).
 # Checked on an H200 loan (2026-12-15): with this .whl/, mujoco, mujoco.mjx, distrax,
 # tensorboardX, hydra, tqdm and imageio import, and bench_train / bench_env run.
 set -euo pipefail
@@ -18,5 +21,5 @@ for n in tensorboardX tqdm imageio; do
 done
 bash ../shared/tools/device_wheels.sh "${extra[@]}" > /dev/null
 rm -f .whl/mujoco_studio_wasm-*.whl .whl/mujoco_studio-*.whl .whl/matplotlib-*.whl \
-  .whl/pillow-*.whl .whl/protobuf-*.whl
+  .whl/pillow-*.whl .whl/protobuf-*.whl .whl/pyopengl-*.whl
 du -sh .whl
