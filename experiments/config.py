@@ -64,7 +64,12 @@ IMPLEMENTATION_KEYS = (
     "agent.behaviour.remat",
 )
 # Keys that change only what the evaluation measures (the eval shield), not the training numbers.
-EVAL_KEYS = ("eval_lookahead.horizon", "eval_lookahead.threshold", "eval_actions")
+EVAL_KEYS = (
+    "eval_lookahead.horizon",
+    "eval_lookahead.threshold",
+    "eval_lookahead.compare_safe",
+    "eval_actions",
+)
 # eval_actions: "mode" plays each actor's mode (deterministic); "sample" samples every action as
 # training does; "both" plays the mode (eval/*) and then the same episodes sampled (eval_sample/*).
 EVAL_ACTIONS = ("mode", "sample", "both")
@@ -96,6 +101,9 @@ class EvalLookaheadConfig:
 
     horizon: int = 0  # agent steps imagined ahead at evaluation (0: agent.lookahead.horizon)
     threshold: float | None = None  # b_s at evaluation (null: agent.lookahead.threshold)
+    # The hand-over rule at evaluation (null: agent.lookahead.compare_safe): true hands over only
+    # to a safe actor predicted no costlier, false is the paper's rule.
+    compare_safe: bool | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +118,7 @@ class LateLookaheadConfig:
     start: int = 0  # env step of the switch (0: no second stage)
     horizon: int = 0
     threshold: float | None = None
+    compare_safe: bool | None = None  # the second stage's hand-over rule (null: agent.lookahead's)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,12 +186,14 @@ class RunConfig:
 
 
 def _override(base: LookaheadConfig, change) -> LookaheadConfig:
-    """`base` with `change`'s horizon (unless 0) and threshold (unless None)."""
+    """`base` with `change`'s horizon (unless 0), threshold and compare_safe (unless None)."""
     values = {}
     if change.horizon:
         values["horizon"] = change.horizon
     if change.threshold is not None:
         values["threshold"] = float(change.threshold)
+    if change.compare_safe is not None:
+        values["compare_safe"] = change.compare_safe
     return dataclasses.replace(base, **values)
 
 
@@ -289,18 +300,25 @@ def _check_run(cfg: RunConfig) -> None:
                 f"{name}.threshold: must be a number or null (null: agent.lookahead.threshold), "
                 f"got {sub.threshold!r}"
             )
+        if sub.compare_safe is not None and not isinstance(sub.compare_safe, bool):
+            raise ConfigError(
+                f"{name}.compare_safe: must be true, false or null (null: "
+                f"agent.lookahead.compare_safe), got {sub.compare_safe!r}"
+            )
     late = cfg.late_lookahead
     if not (isinstance(late.start, int) and late.start >= 0):
         raise ConfigError(f"late_lookahead.start: must be an env step >= 0, got {late.start!r}")
-    if late.start and not late.horizon and late.threshold is None:
+    changes = late.horizon or late.threshold is not None or late.compare_safe is not None
+    if late.start and not changes:
         raise ConfigError(
             "late_lookahead.start is set but neither late_lookahead.horizon nor "
-            "late_lookahead.threshold: the second stage would equal the first"
+            "late_lookahead.threshold nor late_lookahead.compare_safe: the second stage would "
+            "equal the first"
         )
-    if (late.horizon or late.threshold is not None) and not late.start:
+    if changes and not late.start:
         raise ConfigError(
-            "late_lookahead.horizon/threshold are set but late_lookahead.start is 0: "
-            "say from which env step they apply"
+            "late_lookahead.horizon/threshold/compare_safe are set but late_lookahead.start is "
+            "0: say from which env step they apply"
         )
     if cfg.prefill < 0:
         raise ConfigError(f"prefill: must be >= 0, got {cfg.prefill!r}")

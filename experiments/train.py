@@ -547,6 +547,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
             if run.late_epoch is not None:  # which stage of the look-ahead schedule collected
                 metrics["shield/horizon"] = float(look.horizon)
                 metrics["shield/threshold"] = float(look.bound)  # what C_sum is compared with
+                metrics["shield/compare_safe"] = float(look.compare_safe)  # the hand-over rule
             logger.write({"step": step, **metrics})
             bad = _first_bad(metrics)
             if bad is not None:

@@ -264,10 +264,18 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
     with pytest.raises(config_lib.ConfigError, match="agent.world_model.deter"):
         train.prepare_run_dir(config_lib.compose(base + ["agent.world_model.deter=48"]))
     # The eval shield changes what is measured, not what is trained; a training schedule does.
-    eval_shield = ["eval_lookahead.horizon=32", "eval_lookahead.threshold=0.5", "eval_actions=both"]
+    eval_shield = [
+        "eval_lookahead.horizon=32",
+        "eval_lookahead.threshold=0.5",
+        "eval_lookahead.compare_safe=true",
+        "eval_actions=both",
+    ]
     train.prepare_run_dir(config_lib.compose(base + faster + eval_shield))
     late = ["late_lookahead.start=1000", "late_lookahead.horizon=32"]
     with pytest.raises(config_lib.ConfigError, match="late_lookahead.start: 0 -> 1000"):
+        train.prepare_run_dir(config_lib.compose(base + faster + late))
+    late = ["late_lookahead.start=1000", "late_lookahead.compare_safe=true"]
+    with pytest.raises(config_lib.ConfigError, match="late_lookahead.compare_safe: None -> True"):
         train.prepare_run_dir(config_lib.compose(base + faster + late))
 
 
@@ -278,6 +286,9 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
         (["eval_lookahead.threshold=abc"], "eval_lookahead.threshold: must be a number or null"),
         (["late_lookahead.start=100"], "neither late_lookahead.horizon nor"),
         (["late_lookahead.threshold=0.5"], "late_lookahead.start is 0"),
+        (["late_lookahead.compare_safe=true"], "late_lookahead.start is 0"),
+        (["late_lookahead.start=100", "late_lookahead.compare_safe=yes"], "must be true, false"),
+        (["eval_lookahead.compare_safe=2"], "eval_lookahead.compare_safe: must be true, false"),
         (["late_lookahead.start=-5", "late_lookahead.horizon=9"], "late_lookahead.start: must be"),
         (["eval_actions=greedy"], "eval_actions: got 'greedy'; valid choices"),
     ],
@@ -303,6 +314,18 @@ def test_lookahead_overrides_fill_in_from_the_agent():
     )
     late = cfg.late_lookahead_config()
     assert (late.horizon, late.threshold) == (cfg.agent.lookahead.horizon, 2.0)
+    assert not late.compare_safe  # null keeps agent.lookahead's rule
+    # The hand-over rule alone may change per stage, and at evaluation.
+    rule = ["late_lookahead.start=9000", "late_lookahead.compare_safe=true"]
+    cfg = config_lib.compose(base + rule + ["eval_lookahead.compare_safe=true"])
+    assert cfg.late_lookahead_config() == dataclasses.replace(
+        cfg.agent.lookahead, compare_safe=True
+    )
+    assert cfg.eval_lookahead_config() == cfg.late_lookahead_config()
+    cfg = config_lib.compose(
+        base + ["agent.lookahead.compare_safe=true", "eval_lookahead.compare_safe=false"]
+    )
+    assert cfg.agent.lookahead.compare_safe and not cfg.eval_lookahead_config().compare_safe
     # A per-step threshold keeps its strictness per predicted step when a stage changes H.
     cfg = config_lib.compose(base + ["agent.lookahead.per_step=true", "eval_lookahead.horizon=32"])
     trained, evaluated = cfg.agent.lookahead, cfg.eval_lookahead_config()
@@ -375,3 +398,9 @@ def test_run_builds_the_eval_and_late_shields():
     assert run.epoch_at(999) == (run.epoch, trained)
     epoch, late = run.epoch_at(1000)
     assert epoch is run.late_epoch and late == trained.__class__(trained.horizon, 0.25)
+    # A late stage that changes only the hand-over rule: its epoch's agent compares the actors.
+    cfg = config.compose(args + ["late_lookahead.start=1000", "late_lookahead.compare_safe=true"])
+    run = train.build_run(cfg)
+    epoch, late = run.epoch_at(1000)
+    assert epoch is run.late_epoch and late == dataclasses.replace(trained, compare_safe=True)
+    assert not run.agent.config.lookahead.compare_safe
