@@ -12,6 +12,7 @@ any environment or network is built. No `DictConfig` goes further than this file
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import typing
 from typing import Any
@@ -351,6 +352,38 @@ def from_dictconfig(node: DictConfig, logdir: str | None = None) -> RunConfig:
     image_size = values.get("image_size", RunConfig.image_size)
     agent.update(image_size=image_size, action_size=2)
     values["agent"] = agent
+    cfg = _build(RunConfig, values, "")
+    _check_run(cfg)
+    return cfg
+
+
+def load_saved(path: str) -> dict:
+    """A run's saved config.yaml as a dict of today's keys (removed ones at their no-op value
+    dropped, new ones added at their defaults, which keep the old behaviour)."""
+    import yaml
+
+    with open(path) as f:
+        saved = yaml.safe_load(f) or {}
+    return with_new_keys(without_removed_keys(saved), to_dict(RunConfig()))
+
+
+def resume_only(keys: list[str]) -> bool:
+    """True if a command line's dotted override keys may all change on resume (RESUMABLE_KEYS):
+    such a command continues a run with its saved config (`from_saved`) instead of restating it."""
+    return all(key in RESUMABLE_KEYS for key in keys)
+
+
+def from_saved(saved: dict, changes: dict[str, Any]) -> RunConfig:
+    """The RunConfig of a saved run (`load_saved`) with `changes` (dotted key -> value) applied;
+    checked like any other. For `python -m experiments.run logdir=RUN [steps=...]`, which resumes
+    RUN without repeating the overrides it was started with."""
+    values = copy.deepcopy(saved)
+    for dotted, value in changes.items():
+        *parents, leaf = dotted.split(".")
+        node = values
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
     cfg = _build(RunConfig, values, "")
     _check_run(cfg)
     return cfg

@@ -38,17 +38,61 @@ def _logdir(node: DictConfig) -> str:
     return str(node.logdir)
 
 
+def _override_keys(hydra_cfg) -> list[str] | None:
+    """The dotted keys the command line set, or None if it also chose a config group (env=,
+    preset=), which restates the run's config."""
+    keys = []
+    for override in hydra_cfg.overrides.task:
+        key = override.split("=", 1)[0].lstrip("+~")
+        if key in ("env", "preset"):
+            return None
+        keys.append(key)
+    return keys
+
+
+def saved_run(node: DictConfig, logdir: str, hydra_cfg) -> config_lib.RunConfig | None:
+    """A resume that restates nothing: `logdir=RUN` plus only keys that may change on resume
+    (steps, time_limit, eval keys, ...) continues RUN with its saved config.yaml, those keys
+    applied. None when the command sets anything else (its config is then composed as usual
+    and checked against the saved one), or there is no saved run there, or resume=false.
+    `hydra_cfg`: the job's HydraConfig (its mode and command-line overrides)."""
+    keys = _override_keys(hydra_cfg)
+    saved_path = os.path.join(logdir, "config.yaml")
+    if (
+        hydra_cfg.mode == RunMode.MULTIRUN
+        or keys is None
+        or not config_lib.resume_only(keys)
+        or not node.resume
+        or not os.path.exists(saved_path)
+    ):
+        return None
+    from omegaconf import OmegaConf
+
+    changes = {key: OmegaConf.select(node, key) for key in keys}
+    changes["logdir"] = logdir
+    cfg = config_lib.from_saved(config_lib.load_saved(saved_path), changes)
+    shown = ", ".join(f"{k}={v}" for k, v in changes.items() if k != "logdir")
+    print(
+        f"resuming {logdir} with its saved config.yaml" + (f" and {shown}" if shown else ""),
+        file=sys.stderr,
+    )
+    return cfg
+
+
 @hydra.main(config_path="conf", config_name="config", version_base=None)
 def main(node: DictConfig) -> None:
     """Validate the config, then train; errors print one clear line and exit non-zero."""
     try:
-        cfg = config_lib.from_dictconfig(node, logdir=_logdir(node))
+        logdir = _logdir(node)
+        saved = saved_run(node, logdir, HydraConfig.get())
+        cfg = saved or config_lib.from_dictconfig(node, logdir=logdir)
     except config_lib.ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)
     import jax  # after the config checks: starting the backend takes a moment
 
-    preset = HydraConfig.get().runtime.choices.get("preset")
+    # The preset chosen now; a saved run's was checked (or forced) when it started.
+    preset = None if saved else HydraConfig.get().runtime.choices.get("preset")
     backend = jax.default_backend()
     if preset == "default" and backend == "cpu" and not cfg.force:
         print(CPU_NOTE.format(backend=backend, env=cfg.env.name), file=sys.stderr)

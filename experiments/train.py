@@ -62,10 +62,7 @@ def _has_checkpoint(logdir: str) -> bool:
 
 def _saved_config(logdir: str) -> dict:
     """A run directory's config.yaml, brought to today's keys (removed ones dropped, new added)."""
-    with open(os.path.join(logdir, CONFIG_FILE)) as f:
-        saved = yaml.safe_load(f) or {}
-    saved = config_lib.without_removed_keys(saved)
-    return config_lib.with_new_keys(saved, config_lib.to_dict(config_lib.RunConfig()))
+    return config_lib.load_saved(os.path.join(logdir, CONFIG_FILE))
 
 
 def plan_init(cfg: config_lib.RunConfig) -> InitPlan | None:

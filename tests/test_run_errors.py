@@ -404,3 +404,48 @@ def test_run_builds_the_eval_and_late_shields():
     epoch, late = run.epoch_at(1000)
     assert epoch is run.late_epoch and late == dataclasses.replace(trained, compare_safe=True)
     assert not run.agent.config.lookahead.compare_safe
+
+
+def test_resume_with_only_logdir_takes_the_saved_config(tmp_path):
+    """`experiments.run logdir=RUN [resumable keys]` continues RUN with its saved config.yaml
+    (the overrides it was started with need not be repeated); setting any other key or a config
+    group restates the config, which is then checked against the saved one as before."""
+    import types
+
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+    from hydra.types import RunMode
+
+    from experiments import config as config_lib
+    from experiments import run as run_cli
+    from experiments import train
+
+    logdir = str(tmp_path / "run")
+    started = ["env=point_circle1", "preset=debug", "agent.lookahead.horizon=5", "seed=4"]
+    original = config_lib.compose([*started, f"logdir={logdir}"])
+    train.prepare_run_dir(original)
+
+    def resume(overrides, mode=RunMode.RUN):
+        with initialize_config_module("experiments.conf", version_base=None):
+            node = hydra_compose("config", overrides=overrides)
+        hydra_cfg = types.SimpleNamespace(
+            mode=mode, overrides=types.SimpleNamespace(task=overrides)
+        )
+        return run_cli.saved_run(node, str(node.logdir), hydra_cfg)
+
+    cfg = resume([f"logdir={logdir}", "steps=9000", "eval_actions=both"])
+    assert cfg is not None and cfg.logdir == logdir
+    assert (cfg.steps, cfg.eval_actions) == (9000, "both")
+    expected = dataclasses.replace(original, steps=9000, eval_actions="both")
+    assert config_lib.to_dict(cfg) == config_lib.to_dict(expected)
+    train.prepare_run_dir(cfg)  # the saved run accepts it, and config.yaml now says steps=9000
+    assert resume([f"logdir={logdir}"]) == cfg
+    # Anything that restates the config takes the usual path (composed, then checked).
+    assert resume([f"logdir={logdir}", "agent.lookahead.horizon=6"]) is None
+    assert resume([f"logdir={logdir}", "preset=debug"]) is None
+    assert resume([f"logdir={logdir}", "resume=false"]) is None
+    assert resume([f"logdir={logdir}"], mode=RunMode.MULTIRUN) is None
+    assert resume([f"logdir={tmp_path / 'other'}"]) is None  # no saved run there
+    # A resumable key is still checked.
+    with pytest.raises(config_lib.ConfigError, match="eval_actions: got 'greedy'"):
+        resume([f"logdir={logdir}", "eval_actions=greedy"])
