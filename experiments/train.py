@@ -172,6 +172,7 @@ class EvalWarmup:
     def __init__(self, play):
         self._error = None
         self._thread = None
+        self._started = play is not None
         if play is not None:
             self._thread = threading.Thread(target=self._run, args=(play,), daemon=True)
             self._thread.start()
@@ -181,6 +182,10 @@ class EvalWarmup:
             play()
         except BaseException as err:  # handed to the main thread by wait()
             self._error = err
+
+    def __bool__(self) -> bool:
+        """True once it was given something to compile (running or done)."""
+        return self._started
 
     def join(self) -> None:
         """Wait for the thread to end; keep what it raised for `wait`."""
@@ -316,6 +321,16 @@ class Run:
                 jax.block_until_ready(fn(agent_state, key))
 
         return EvalWarmup(play)
+
+    def warm_late_epoch(self, state: loop_lib.LoopState) -> EvalWarmup:
+        """Compile the late look-ahead stage's epoch in a thread while the first stage trains
+        (otherwise its compilation, as long as the first epoch's, stalls the run at
+        `late_lookahead.start`). `state`: an epoch's output, whose shapes and shardings every
+        later state shares; only those are read, before the next epoch donates it."""
+        precompile = getattr(self.late_epoch, "precompile", None)
+        if precompile is None:  # no late stage (or a stand-in without one)
+            return EvalWarmup(None)
+        return EvalWarmup(functools.partial(precompile, parallel.abstract(state)))
 
     def _make_epoch(self, agent: Agent):
         return parallel.pmap(
@@ -518,23 +533,30 @@ def train(cfg: config_lib.RunConfig) -> dict:
     def elapsed() -> float:
         return elapsed_before + time.perf_counter() - started
 
-    # The eval programs compile in a thread while the first epoch compiles (and runs).
+    # The eval programs compile in a thread while the first epoch compiles (and runs); a late
+    # look-ahead stage's epoch compiles in another once the first epoch's state exists.
     warmup = run.warm_evals(cfg, state) if step < cfg.steps else EvalWarmup(None)
+    late_warmup = EvalWarmup(None)
     try:
         while step < cfg.steps:
             epoch, look = run.epoch_at(step)
-            if epoch is run.late_epoch and epoch is not last_epoch:
+            switched = epoch is run.late_epoch and epoch is not last_epoch
+            if switched:
                 logger.message(
                     f"env step {step}: the training shield now looks ahead {look.describe()} "
                     "(late_lookahead)"
                 )
             last_epoch = epoch
             start = time.perf_counter()
+            if switched:  # what is left of its compilation counts as this epoch's time
+                late_warmup.wait()
             state, metrics = epoch(state)
             metrics = {k: np.asarray(v)[0].item() for k, v in jax.device_get(metrics).items()}
             seconds = time.perf_counter() - start
             wall += seconds
             before, step = step, int(metrics.pop("step"))
+            if epoch is not run.late_epoch and run.late_epoch is not None and not late_warmup:
+                late_warmup = run.warm_late_epoch(state)
             if metrics.get("episode/count", 0) == 0:
                 metrics = {k: v for k, v in metrics.items() if not k.startswith("episode/")}
             metrics = foresight_lib.drop_empty(metrics)
@@ -582,6 +604,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 break
     finally:
         warmup.join()  # a run that stops early leaves no compile running behind it
+        late_warmup.join()
         logger.close()
         checkpointer.close()
     summary = summarise_run(cfg, wall, last_eval, elapsed()) if chief else {}

@@ -10,6 +10,7 @@ through pmap and rebuilds the empty ones on both sides (they hold no numbers, on
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -40,31 +41,65 @@ def _join(full: Sequence[Any], layout, zeros: Callable) -> Any:
     return treedef.unflatten(leaves)
 
 
+def abstract(tree: Any) -> Any:
+    """`tree` with every array as a `jax.ShapeDtypeStruct` of its shape, dtype and sharding: what
+    `pmap(...).precompile` needs, taken before the arrays are donated."""
+    return jax.tree.map(
+        lambda x: (
+            jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None))
+            if hasattr(x, "shape")
+            else x
+        ),
+        tree,
+    )
+
+
 def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = ()) -> Callable:
     """Like `jax.pmap(fn, axis_name=..., donate_argnums=...)` for positional pytree arguments."""
     donate = (donate_argnums,) if isinstance(donate_argnums, int) else tuple(donate_argnums)
     compiled: dict = {}
+    lock = threading.Lock()  # `precompile` may run in another thread than the calls
 
-    def call(*args):
+    def mapped_for(args):
         parts = [_split(a) for a in args]
         fulls = [p[0] for p in parts]
         layouts = tuple(p[1] for p in parts)
+        with lock:
+            if layouts not in compiled:
+                out_layout: list = []
+
+                def inner(*full_args):
+                    inner_args = [
+                        _join(f, lay, jnp.zeros) for f, lay in zip(full_args, layouts, strict=True)
+                    ]
+                    out_full, layout = _split(fn(*inner_args), device_axis=False)
+                    out_layout[:] = [layout]
+                    return out_full
+
+                mapped = jax.pmap(inner, axis_name=axis_name, donate_argnums=donate)
+                compiled[layouts] = (mapped, out_layout)
+        return fulls, compiled[layouts]
+
+    def call(*args):
+        fulls, (mapped, out_layout) = mapped_for(args)
         num_devices = next((len(x) for f in fulls for x in f), jax.local_device_count())
-        if layouts not in compiled:
-            out_layout: list = []
-
-            def inner(*full_args):
-                inner_args = [
-                    _join(f, lay, jnp.zeros) for f, lay in zip(full_args, layouts, strict=True)
-                ]
-                out_full, layout = _split(fn(*inner_args), device_axis=False)
-                out_layout[:] = [layout]
-                return out_full
-
-            mapped = jax.pmap(inner, axis_name=axis_name, donate_argnums=donate)
-            compiled[layouts] = (mapped, out_layout)
-        mapped, out_layout = compiled[layouts]
         out_full = mapped(*fulls)
         return _join(out_full, out_layout[0], lambda s, d: np.zeros((num_devices,) + s, d))
 
+    def precompile(*args) -> None:
+        """Compile for arguments like `args` (arrays: only their shapes, dtypes and shardings are
+        read, nothing is donated) without running: a later call with arguments of that shape and
+        sharding runs the same executable. For a program first needed mid-run (e.g. a late
+        training stage), compiled in a thread while others run."""
+        fulls, (mapped, _) = mapped_for(args)
+        shaped = [
+            [
+                jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None))
+                for x in f
+            ]
+            for f in fulls
+        ]
+        mapped.lower(*shaped).compile()
+
+    call.precompile = precompile
     return call

@@ -40,3 +40,36 @@ def test_epoch_repeat_matches_scan(length):
     for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
         assert a.shape == b.shape
         np.testing.assert_array_equal(a, b)
+
+
+def test_precompile_compiles_once_for_a_later_call_on_two_devices():
+    """`pmap(...).precompile(abstract(state))` compiles without running or donating; the later call
+    on a state of that shape and sharding (an earlier pmap's output, as in the training loop)
+    compiles nothing more and gives the same numbers."""
+    import jax.monitoring
+
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *_, **__: (
+            compiles.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+        )
+    )
+
+    def step(t):
+        return {"x": jnp.tanh(t["x"]) * 3.0 + jax.lax.pmean(t["x"], "d"), "empty": t["empty"]}
+
+    first = parallel.pmap(step, "d", donate_argnums=0)
+    later = parallel.pmap(lambda t: {**step(t), "x": step(t)["x"] - 1.0}, "d", donate_argnums=0)
+    tree = {"x": np.arange(6, dtype=np.float32).reshape(2, 3), "empty": np.zeros((2, 0), np.int32)}
+    state = first(tree)  # committed, pmap-sharded arrays, as an epoch's output
+    shaped = parallel.abstract(state)
+    before = len(compiles)
+    later.precompile(shaped)
+    assert len(compiles) > before  # it compiled
+    assert not state["x"].is_deleted()  # and donated nothing
+    x = np.asarray(state["x"])
+    expected = np.tanh(x) * 3.0 + x.mean(axis=0) - 1.0
+    before = len(compiles)
+    out = later(state)
+    assert len(compiles) == before, compiles[before:]
+    np.testing.assert_allclose(np.asarray(out["x"]), expected, rtol=1e-6)

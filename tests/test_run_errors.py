@@ -7,8 +7,10 @@ so it checks the stop, the message and the checkpoints without compiling an agen
 
 import dataclasses
 import os
+import threading
 import time
 
+import jax
 import jax.numpy as jnp
 import pytest
 
@@ -95,6 +97,11 @@ class _StubRun:
         from experiments import train
 
         return train.EvalWarmup(None)
+
+    def warm_late_epoch(self, state):  # the real warm-up, on this stub's late epoch
+        from experiments import train
+
+        return train.Run.warm_late_epoch(self, state)
 
     def evaluate(self, cfg, state, step, eval_fn=None):
         return {"eval/return": 1.0, "eval/cost": 0.0}, None
@@ -335,20 +342,37 @@ def test_lookahead_overrides_fill_in_from_the_agent():
         dataclasses.replace(trained, per_step="yes")
 
 
+class _LateEpoch:
+    """The stub's second-stage epoch, with a `precompile` (as parallel.pmap's) that records the
+    abstract state it was given and takes a moment, in its thread."""
+
+    def __init__(self, run):
+        self.run = run
+        self.compiled = threading.Event()
+
+    def precompile(self, shaped):
+        _ScheduleRun.precompiled.append(jax.tree.map(lambda x: type(x).__name__, shaped))
+        time.sleep(0.2)
+        self.compiled.set()
+
+    def __call__(self, state):
+        _ScheduleRun.late_saw_compiled.append(self.compiled.is_set())
+        return self.run._step(state, "late")
+
+
 class _ScheduleRun(_StubRun):
     """A stub Run with a second-stage epoch: records which epoch function ran at which step."""
 
     calls: list = []
+    precompiled: list = []
+    late_saw_compiled: list = []
 
     def __init__(self, cfg):
         super().__init__(cfg)
-        self.late_epoch = self._late
+        self.late_epoch = _LateEpoch(self)
 
     def epoch(self, state):
         return self._step(state, "early")
-
-    def _late(self, state):
-        return self._step(state, "late")
 
     def _step(self, state, stage):
         self.calls.append((int(state["step"][0]), stage))
@@ -366,7 +390,7 @@ def test_late_lookahead_switches_at_its_step_and_after_resume(tmp_path, monkeypa
 
     monkeypatch.setattr(train, "build_run", _ScheduleRun)
     monkeypatch.setattr(train, "write_artifacts", lambda *a: None)
-    _ScheduleRun.calls = []
+    _ScheduleRun.calls, _ScheduleRun.precompiled, _ScheduleRun.late_saw_compiled = [], [], []
     args = ["env=point_circle1", "preset=debug", f"logdir={tmp_path}", "checkpoint_every=100"]
     args += ["eval_every=100000", "late_lookahead.start=250", "late_lookahead.horizon=7"]
     train.train(config.compose(args + ["steps=200"]))
@@ -378,6 +402,11 @@ def test_late_lookahead_switches_at_its_step_and_after_resume(tmp_path, monkeypa
         (300, "late"),
         (400, "late"),
     ]
+    # The late stage compiled in a thread after each invocation's first early epoch, on the
+    # state's shapes only, and the switch waited for it.
+    abstract = {"step": "ShapeDtypeStruct", "params": "ShapeDtypeStruct"}
+    assert _ScheduleRun.precompiled == [abstract, abstract]
+    assert _ScheduleRun.late_saw_compiled == [True, True]
     lines = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
     horizons = [(r["step"], r["shield/horizon"]) for r in lines if "shield/horizon" in r]
     debug = config.compose(args).agent.lookahead.horizon

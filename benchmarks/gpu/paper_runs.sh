@@ -72,6 +72,11 @@
 #   POLL=555, then `finish 555`): 911,360 env steps in 1,442 s of epochs (716 env steps/s; the
 #   first epoch 181 s, 48 s more than the paper rule's), eval 34.4 / 3.0 over the last 10 %,
 #   training cost 23,390 (2.3x the paper rule's, all before 205k).
+# The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
+# the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
+# 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
+# compare rule's evals returned more). Append to seed 2's overrides above:
+#   ,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
 # cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
 # results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
