@@ -77,6 +77,10 @@
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
 # compare rule's evals returned more). Append to seed 2's overrides above:
 #   ,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true
+#   Its CPU analogue (switch at half, H = 15, two seeds) recovered little of compare_safe's
+#   benefit: second-half training cost -10 % / +13 % against the paper rule, where compare_safe
+#   from the start had -81 % / -30 % (results/cpu_small_ablation_compare_safe_switch15/). The
+#   late stage's epoch now compiles in a background thread before the switch.
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
 # cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
 # results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
