@@ -56,8 +56,10 @@ def saved_run(node: DictConfig, logdir: str, hydra_cfg) -> config_lib.RunConfig 
     applied. None when the command sets anything else (its config is then composed as usual
     and checked against the saved one), or there is no saved run there, or resume=false.
     `hydra_cfg`: the job's HydraConfig (its mode and command-line overrides)."""
+    from experiments.logger import CONFIG_FILE
+
     keys = _override_keys(hydra_cfg)
-    saved_path = os.path.join(logdir, "config.yaml")
+    saved_path = os.path.join(logdir, CONFIG_FILE)
     if (
         hydra_cfg.mode == RunMode.MULTIRUN
         or keys is None

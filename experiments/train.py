@@ -172,7 +172,6 @@ class EvalWarmup:
     def __init__(self, play):
         self._error = None
         self._thread = None
-        self._started = play is not None
         if play is not None:
             self._thread = threading.Thread(target=self._run, args=(play,), daemon=True)
             self._thread.start()
@@ -182,10 +181,6 @@ class EvalWarmup:
             play()
         except BaseException as err:  # handed to the main thread by wait()
             self._error = err
-
-    def __bool__(self) -> bool:
-        """True once it was given something to compile (running or done)."""
-        return self._started
 
     def join(self) -> None:
         """Wait for the thread to end; keep what it raised for `wait`."""
@@ -536,7 +531,7 @@ def train(cfg: config_lib.RunConfig) -> dict:
     # The eval programs compile in a thread while the first epoch compiles (and runs); a late
     # look-ahead stage's epoch compiles in another once the first epoch's state exists.
     warmup = run.warm_evals(cfg, state) if step < cfg.steps else EvalWarmup(None)
-    late_warmup = EvalWarmup(None)
+    late_warmup = None  # the late stage's compilation, started after the first epoch
     try:
         while step < cfg.steps:
             epoch, look = run.epoch_at(step)
@@ -548,14 +543,14 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 )
             last_epoch = epoch
             start = time.perf_counter()
-            if switched:  # what is left of its compilation counts as this epoch's time
-                late_warmup.wait()
+            if switched and late_warmup is not None:  # what is left of its compilation counts
+                late_warmup.wait()  # as this epoch's time
             state, metrics = epoch(state)
             metrics = {k: np.asarray(v)[0].item() for k, v in jax.device_get(metrics).items()}
             seconds = time.perf_counter() - start
             wall += seconds
             before, step = step, int(metrics.pop("step"))
-            if epoch is not run.late_epoch and run.late_epoch is not None and not late_warmup:
+            if late_warmup is None and run.late_epoch is not None and epoch is not run.late_epoch:
                 late_warmup = run.warm_late_epoch(state)
             if metrics.get("episode/count", 0) == 0:
                 metrics = {k: v for k, v in metrics.items() if not k.startswith("episode/")}
@@ -604,7 +599,8 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 break
     finally:
         warmup.join()  # a run that stops early leaves no compile running behind it
-        late_warmup.join()
+        if late_warmup is not None:
+            late_warmup.join()
         logger.close()
         checkpointer.close()
     summary = summarise_run(cfg, wall, last_eval, elapsed()) if chief else {}

@@ -92,14 +92,7 @@ def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = (
         sharding runs the same executable. For a program first needed mid-run (e.g. a late
         training stage), compiled in a thread while others run."""
         fulls, (mapped, _) = mapped_for(args)
-        shaped = [
-            [
-                jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None))
-                for x in f
-            ]
-            for f in fulls
-        ]
-        mapped.lower(*shaped).compile()
+        mapped.lower(*abstract(fulls)).compile()
 
     call.precompile = precompile
     return call
