@@ -81,6 +81,12 @@
 #   benefit: second-half training cost -10 % / +13 % against the paper rule, where compare_safe
 #   from the start had -81 % / -30 % (results/cpu_small_ablation_compare_safe_switch15/). The
 #   late stage's epoch now compiles in a background thread before the switch.
+#   Run on 2026-12-23 (results/point_circle1_1e6_seed2_schedule_h100/; an H100 at the seventh
+#   start, so S=1100; POLL=555, then `finish 585`): 721,920 env steps in 1,077 s of epochs
+#   (720 env steps/s; first epoch 85.5 s; the switch's epoch 7.20 s, no compile wait), eval
+#   40.4 / 1.4 over the last 10 %, 42.1-45.4 from 302k to 701k, training cost 10,938 (1.29x the
+#   paper rule's by 722k, 0.48x compare_safe's). Next: the same for another seed (1 or 3), to
+#   1e6 (S=1480 on an H100).
 # The safe actor's reward term (agent.behaviour.safe_reward, 2026-12-22; on the CPU at w = 1 it
 # cost 2.4x and 5.9x the training cost with λ_p near its cap and 1.5x with λ_p <= 1.2,
 # results/cpu_small_ablation_safe_reward/; untested where the GPU runs' safe actor took over):
