@@ -131,10 +131,22 @@ def controller(agent: str, level: int, gains: dict, qpos: jax.Array, qvel: jax.A
     return jnp.clip(jnp.stack([forward + steer, forward - steer]), -1.0, 1.0)  # left, right
 
 
-def make_episode(env, level: int):
+def make_env(args: dict, num_envs: int):
+    """The pixel-free Circle env `args["env"]` with `num_envs` envs at the run's action repeat
+    and line-search cap."""
+    return envs.make(
+        args["env"],
+        num_envs=num_envs,
+        image_size=0,
+        action_repeat=args["action_repeat"],
+        ls_iterations=args["ls_iterations"],
+    )
+
+
+def make_episode(env):
     """Jitted (gains {name: f32[N]}, poses f32[N, 3], key) -> (return [N], cost [N],
     xy [T, N, 2]) of one episode per env from the start poses (x, y, yaw)."""
-    agent = env.agent
+    agent, level = env.agent, env.level
 
     def act(gains, data):
         return jax.vmap(lambda g, q, v: controller(agent, level, g, q, v))(
@@ -167,18 +179,12 @@ def _tile(gains: dict, starts: int) -> dict:
     return {k: jnp.repeat(jnp.asarray(v, jnp.float32), starts) for k, v in gains.items()}
 
 
-def search(args: dict, agent: str, level: int, progress=print) -> tuple[dict, list]:
+def search(args: dict, progress=print) -> tuple[dict, list]:
     """Cross-entropy search over the gains; (best gains {name: float}, per-round log)."""
-    bounds = BOUNDS[agent]
     pop, starts = args["search_pop"], args["search_starts"]
-    env = envs.make(
-        args["env"],
-        num_envs=pop * starts,
-        image_size=0,
-        action_repeat=args["action_repeat"],
-        ls_iterations=args["ls_iterations"],
-    )
-    episode = make_episode(env, level)
+    env = make_env(args, pop * starts)
+    bounds = BOUNDS[env.agent]
+    episode = make_episode(env)
     rng = np.random.default_rng(args["seed"])
     low = np.array([bounds[k][0] for k in GAINS])
     high = np.array([bounds[k][1] for k in GAINS])
@@ -217,17 +223,11 @@ def search(args: dict, agent: str, level: int, progress=print) -> tuple[dict, li
     return best, log
 
 
-def evaluate(args: dict, agent: str, level: int, gains: dict) -> tuple[dict, np.ndarray]:
+def evaluate(args: dict, gains: dict) -> tuple[dict, np.ndarray]:
     """The gains on `episodes` fresh random starts: (figures, xy [T, episodes, 2])."""
     n = args["episodes"]
-    env = envs.make(
-        args["env"],
-        num_envs=n,
-        image_size=0,
-        action_repeat=args["action_repeat"],
-        ls_iterations=args["ls_iterations"],
-    )
-    episode = make_episode(env, level)
+    env = make_env(args, n)
+    episode = make_episode(env)
     key = jax.random.fold_in(jax.random.key(args["seed"]), 1_000_003)  # unlike any search round
     poses = random_poses(env, key, n)
     ret, cost, xy = episode(_tile({k: [v] for k, v in gains.items()}, n), poses, key)
@@ -290,12 +290,10 @@ def run(args: dict, progress=print) -> dict:
         raise cli.ArgumentError(
             f"oracle: elite ({args['elite']}) must be <= search_pop ({args['search_pop']})"
         )
-    agent, level = name.split("_circle")
-    level = int(level)
     started = time.perf_counter()
     progress(f"{name}: searching {len(GAINS)} gains ({args['search_iters']} rounds)")
-    gains, log = search(args, agent, level, progress)
-    figures, xy = evaluate(args, agent, level, gains)
+    gains, log = search(args, progress)
+    figures, xy = evaluate(args, gains)
     progress(
         f"{name}: return {figures['return_mean']:.2f} ± {figures['return_std']:.2f} "
         f"(min {figures['return_min']:.2f}), cost {figures['cost_mean']:.3f} "
@@ -321,6 +319,7 @@ def run(args: dict, progress=print) -> dict:
     with open(out, "w") as f:
         json.dump(result, f, indent=1)
     if args["plot"]:
+        level = int(name[-1])  # every name in envs.NAMES ends in its level
         plot_paths(args["plot"], name, xy, level, figures)
     progress(f"wrote {out}" + (f" and {args['plot']}" if args["plot"] else ""))
     return result
