@@ -10,6 +10,8 @@
 # pyopengl (3.1 MB) is dropped too: on an H100 loan (2026-12-23) mujoco, mujoco.mjx, distrax,
 # hydra, tensorboardX, imageio and tqdm imported without it, and a 911k-env-step training run
 # with its GIF ran to the end (results/point_circle1_1e6_seed2_compare_safe_h100/).
+# Checked without tfp's NumPy substrate on this CPU (2026-12-23): distrax and nightmare_jax's
+# distributions import and sample from it.
 # Checked on an H200 loan (2026-12-15): with this .whl/, mujoco, mujoco.mjx, distrax,
 # tensorboardX, hydra, tqdm and imageio import, and bench_train / bench_env run.
 set -euo pipefail
@@ -21,5 +23,12 @@ for n in tensorboardX tqdm imageio; do
 done
 bash ../shared/tools/device_wheels.sh "${extra[@]}" > /dev/null
 rm -f .whl/mujoco_studio_wasm-*.whl .whl/mujoco_studio-*.whl .whl/matplotlib-*.whl \
-  .whl/pillow-*.whl .whl/protobuf-*.whl .whl/pyopengl-*.whl
+  .whl/pillow-*.whl .whl/protobuf-*.whl .whl/pyopengl-*.whl .whl/websockets-*.whl
+# tfp's NumPy substrate (2.0 MB of its 7.0-MB wheel) is not imported by distrax or by us (only
+# tensorflow_probability.substrates.jax is); with results/ growing, the tree (41.1 MiB on
+# 2026-12-23) and .whl/ were over the 64 MiB again. zip -d leaves RECORD naming the removed
+# files, which pip does not check on install. websockets serves only mujoco-studio's web viewer.
+for w in .whl/tfp_nightly-*.whl .whl/tensorflow_probability-*.whl; do
+  [ -f "$w" ] && zip -q -d "$w" 'tensorflow_probability/substrates/numpy/*' || true
+done
 du -sh .whl
