@@ -70,11 +70,13 @@ DEFAULTS = {
     "env": "point_circle1",
     "action_repeat": 2,
     "episodes": 64,
-    "search_pop": 64,
-    "search_starts": 8,
-    "search_iters": 6,
+    # The settings of results/oracle/'s point_circle1 row. A penalty of 10 let a Point search
+    # settle on 50.4 at cost 6.1; at 100 it found 50.2 at zero cost.
+    "search_pop": 48,
+    "search_starts": 12,
+    "search_iters": 7,
     "elite": 8,
-    "penalty": 10.0,
+    "penalty": 100.0,
     "seed": 0,
     "ls_iterations": envs.LS_ITERATIONS,
     "out": "",
