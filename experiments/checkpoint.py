@@ -36,6 +36,10 @@ class StateMismatch(ValueError):
     """A saved state's arrays do not have the shapes of the state it is restored into."""
 
 
+class CheckpointUnreadable(RuntimeError):
+    """A checkpoint's files are missing or damaged (not a state of another shape)."""
+
+
 def like(host_tree, template):
     """Put a host tree restored by `to_host` back where `template` lives (same shardings, keys)."""
 
@@ -127,11 +131,26 @@ class Checkpointer:
         args = ocp.args.Composite(state=ocp.args.StandardRestore(item), meta=ocp.args.JsonRestore())
         try:
             restored = self.manager.restore(step, args=args)
-        except ValueError as err:  # orbax: the trees differ (a field added or missing)
-            raise StateMismatch(str(err).split("\nIf this mismatch")[0]) from None
+        except ValueError as err:
+            message = str(err)
+            if "tree structures do not match" in message:  # orbax: a field added or missing
+                raise StateMismatch(message.split("\nIf this mismatch")[0]) from None
+            raise self._unreadable(step, message) from None  # e.g. tensorstore's DATA_LOSS
+        except (FileNotFoundError, OSError) as err:
+            raise self._unreadable(step, str(err)) from None
         _check_shapes(restored.state, item)
         host = dataclasses.replace(host_template, **restored.state) if drop else restored.state
         return like(host, template), dict(restored.meta)
+
+    def _unreadable(self, step: int, message: str) -> CheckpointUnreadable:
+        first = message.strip().splitlines()[0] if message.strip() else "no detail"
+        first = first.split(" [tensorstore_spec")[0]
+        if len(first) > 300:
+            first = first[:300] + " ..."
+        return CheckpointUnreadable(
+            f"the checkpoint at env step {step} in {self.directory} cannot be read, its files "
+            f"are missing or damaged ({first})"
+        )
 
     def close(self) -> None:
         """Finish pending writes and release the manager."""

@@ -75,7 +75,8 @@ def saved_run(node: DictConfig, logdir: str, hydra_cfg) -> config_lib.RunConfig 
     cfg = config_lib.from_saved(config_lib.load_saved(saved_path), changes)
     shown = ", ".join(f"{k}={v}" for k, v in changes.items() if k != "logdir")
     print(
-        f"resuming {logdir} with its saved config.yaml" + (f" and {shown}" if shown else ""),
+        # train's own line ("resuming RUN at env step N") names the directory
+        "config: the run directory's saved config.yaml" + (f", with {shown}" if shown else ""),
         file=sys.stderr,
     )
     return cfg
@@ -104,11 +105,17 @@ def main(node: DictConfig) -> None:
         os.environ.get("NIGHTMARE_JAX_CACHE", os.path.abspath(".jax_cache")),
     )
 
+    from experiments import checkpoint as checkpoint_lib
     from experiments import train as train_lib
 
     try:
         summary = train_lib.train(cfg)
-    except (train_lib.RunExistsError, train_lib.DivergedError, config_lib.ConfigError) as err:
+    except (
+        train_lib.RunExistsError,
+        train_lib.DivergedError,
+        checkpoint_lib.CheckpointUnreadable,
+        config_lib.ConfigError,
+    ) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     print(

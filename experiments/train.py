@@ -429,6 +429,8 @@ def _restore_branch(plan: InitPlan, template):
     source = checkpoint_lib.Checkpointer(os.path.join(plan.source, "checkpoints"), None)
     try:
         return source.restore(plan.step, template, optional=loop_lib.FRESH_FIELDS)
+    except checkpoint_lib.CheckpointUnreadable as err:
+        raise config_lib.ConfigError(f"init_from: {err}; choose another init_step") from None
     except checkpoint_lib.StateMismatch as err:
         differ = ", ".join(plan.changed) or "none"
         raise config_lib.ConfigError(
@@ -442,10 +444,14 @@ def _restore_branch(plan: InitPlan, template):
 
 
 def _start_branch_dir(logdir: str, plan: InitPlan) -> None:
-    """Clear what an earlier, interrupted start of this branch logged, and say where it began."""
+    """Clear what an earlier, interrupted start of this branch logged, and say where it began
+    (`source` absolute; `source_relative` from the branch's directory, which still finds the
+    source after both runs are moved or copied together, e.g. off a GPU machine)."""
     shutil.rmtree(os.path.join(logdir, "tensorboard"), ignore_errors=True)
+    record = dataclasses.asdict(plan)
+    record["source_relative"] = os.path.relpath(plan.source, os.path.abspath(logdir))
     with open(os.path.join(logdir, INIT_FILE), "w") as f:
-        json.dump(dataclasses.asdict(plan), f, indent=2)
+        json.dump(record, f, indent=2)
 
 
 def _crossed(before: int, after: int, every: int) -> bool:
@@ -479,6 +485,18 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 f"cannot resume {cfg.logdir}: its checkpoint at env step {latest} does not fit "
                 f"the state this code builds ({err}); was it written by another version? It is "
                 "left as it was."
+            ) from None
+        except checkpoint_lib.CheckpointUnreadable as err:
+            earlier = [s for s in checkpointer.all_steps() if s < latest]
+            checkpointer.close()
+            hint = (
+                f"to resume from the one before (env step {earlier[-1]}), move "
+                f"{os.path.join(cfg.logdir, 'checkpoints', str(latest))} out of the run directory"
+                if earlier
+                else "there is no earlier checkpoint to resume from"
+            )
+            raise checkpoint_lib.CheckpointUnreadable(
+                f"cannot resume {cfg.logdir}: {err}. Nothing was changed; {hint}."
             ) from None
     elif plan is not None:
         try:

@@ -130,6 +130,30 @@ def test_resume_is_exact(resume_runs):
     np.testing.assert_array_equal(leaves[0], leaves[1])
 
 
+def test_resume_from_a_damaged_checkpoint_names_it_and_the_one_before(resume_runs, tmp_path):
+    import glob
+    import shutil
+
+    from experiments import checkpoint, config, train
+
+    straight, _ = resume_runs
+    copy = str(tmp_path / "copy")
+    shutil.copytree(straight, copy)
+    for path in glob.glob(
+        os.path.join(copy, "checkpoints", "2048", "state", "**", "*ocdbt"), recursive=True
+    ):
+        open(path, "wb").write(b"garbage")
+    before = sorted(os.listdir(copy))
+    cfg = config.compose([*DEBUG, "steps=3072", f"logdir={copy}", "video=false"])
+    with pytest.raises(checkpoint.CheckpointUnreadable) as err:
+        train.train(cfg)
+    message = str(err.value)
+    assert f"cannot resume {copy}" in message and "env step 2048" in message
+    assert "the one before (env step 1024)" in message
+    assert os.path.join(copy, "checkpoints", "2048") in message
+    assert sorted(os.listdir(copy)) == before and _records(copy) == _records(straight)
+
+
 def _leaves(tree):
     if isinstance(tree, dict):
         return [leaf for key in sorted(tree) for leaf in _leaves(tree[key])]
@@ -380,7 +404,12 @@ def test_branch_continues_its_source_exactly(branch_run, capsys):
         r for r in _records(straight) if r["step"] <= 1024
     ]
     init = json.load(open(os.path.join(branch, train.INIT_FILE)))
-    assert init == {"source": straight, "step": 1024, "changed": {}}
+    assert init == {
+        "source": straight,
+        "step": 1024,
+        "changed": {},
+        "source_relative": os.path.relpath(straight, branch),
+    }
     assert any(f.startswith("events.out") for f in os.listdir(os.path.join(branch, "tensorboard")))
     restored = []
     for logdir in (straight, branch):
@@ -464,6 +493,33 @@ def test_restore_names_arrays_whose_shape_changed(tmp_path):
         ckpt.restore(5, {"a": jnp.zeros(4), "b": {"c": jnp.ones((2, 2))}})
     with pytest.raises(checkpoint.StateMismatch, match="b.d"):
         ckpt.restore(5, {"a": jnp.zeros(3), "b": {"c": jnp.ones((2, 2)), "d": jnp.ones(1)}})
+    ckpt.close()
+
+
+def test_restore_tells_a_damaged_checkpoint_from_a_state_of_another_shape(tmp_path):
+    import glob
+
+    import jax.numpy as jnp
+
+    from experiments import checkpoint
+
+    tree = {"a": jnp.zeros(3), "b": {"c": jnp.ones((2, 2))}}
+    ckpt = checkpoint.Checkpointer(str(tmp_path / "c"), keep=3)
+    for step in (5, 6, 7):
+        ckpt.save(step, tree, {"step": step})
+    # 6: the arrays' files damaged (tensorstore's DATA_LOSS); 7: the host counters' file gone.
+    for path in glob.glob(str(tmp_path / "c" / "6" / "state" / "**" / "*ocdbt"), recursive=True):
+        open(path, "wb").write(b"garbage")
+    for path in glob.glob(str(tmp_path / "c" / "7" / "meta" / "*")):
+        os.remove(path)
+    for step in (6, 7):
+        with pytest.raises(checkpoint.CheckpointUnreadable, match=f"env step {step} .*damaged"):
+            ckpt.restore(step, tree)
+        # Not mistaken for a state of another shape, even with optional fields to retry without.
+        with pytest.raises(checkpoint.CheckpointUnreadable):
+            ckpt.restore(step, tree, optional=("b",))
+    state, meta = ckpt.restore(5, tree)
+    assert meta == {"step": 5} and float(state["b"]["c"].sum()) == 4.0
     ckpt.close()
 
 
