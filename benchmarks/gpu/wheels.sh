@@ -10,8 +10,8 @@
 # pyopengl (3.1 MB) is dropped too: on an H100 loan (2026-12-23) mujoco, mujoco.mjx, distrax,
 # hydra, tensorboardX, imageio and tqdm imported without it, and a 911k-env-step training run
 # with its GIF ran to the end (results/point_circle1_1e6_seed2_compare_safe_h100/).
-# Checked without tfp's NumPy substrate on this CPU (2026-12-23): distrax and nightmare_jax's
-# distributions import and sample from it.
+# Checked with that trimmed tfp on this CPU (2026-12-23): distrax and nightmare_jax's distributions
+# import and sample, and tests/test_agent_{math,act}.py and test_joint_imagination.py pass on it.
 # Checked on an H200 loan (2026-12-15): with this .whl/, mujoco, mujoco.mjx, distrax,
 # tensorboardX, hydra, tqdm and imageio import, and bench_train / bench_env run.
 set -euo pipefail
@@ -24,11 +24,18 @@ done
 bash ../shared/tools/device_wheels.sh "${extra[@]}" > /dev/null
 rm -f .whl/mujoco_studio_wasm-*.whl .whl/mujoco_studio-*.whl .whl/matplotlib-*.whl \
   .whl/pillow-*.whl .whl/protobuf-*.whl .whl/pyopengl-*.whl .whl/websockets-*.whl
-# tfp's NumPy substrate (2.0 MB of its 7.0-MB wheel) is not imported by distrax or by us (only
-# tensorflow_probability.substrates.jax is); with results/ growing, the tree (41.1 MiB on
-# 2026-12-23) and .whl/ were over the 64 MiB again. zip -d leaves RECORD naming the removed
+# tfp keeps only its JAX substrate and the internals that substrate imports
+# (tensorflow_probability/python/internal): the NumPy substrate and the TensorFlow modules
+# (python/distributions, bijectors, experimental, ...) are imported neither by distrax nor by us.
+# That takes the 7.0-MB wheel to 2.7 MB: with results/ growing, the tree (41.1 MiB on 2026-12-23)
+# and .whl/ were over the device tool's 64 MiB again. zip -d leaves RECORD naming the removed
 # files, which pip does not check on install. websockets serves only mujoco-studio's web viewer.
 for w in .whl/tfp_nightly-*.whl .whl/tensorflow_probability-*.whl; do
-  [ -f "$w" ] && zip -q -d "$w" 'tensorflow_probability/substrates/numpy/*' || true
+  [ -f "$w" ] || continue
+  zip -q -d "$w" 'tensorflow_probability/substrates/numpy/*' || true
+  for d in distributions experimental bijectors math mcmc sts optimizer layers stats vi glm \
+    debugging monte_carlo random util; do
+    zip -q -d "$w" "tensorflow_probability/python/$d/*" || true
+  done
 done
 du -sh .whl
