@@ -63,6 +63,7 @@ IMPLEMENTATION_KEYS = (
     "agent.behaviour.joint_imagination",
     "agent.world_model.remat",
     "agent.behaviour.remat",
+    "deterministic",
 )
 # Keys that change only what the evaluation measures (the eval shield), not the training numbers.
 EVAL_KEYS = (
@@ -162,6 +163,10 @@ class RunConfig:
     video: bool = True  # write a GIF of camera / reconstruction / open-loop prediction at the end
     video_steps: int = 64  # agent steps in that video
     distributed: bool = False  # multi-host: call jax.distributed.initialize() first
+    # GPU runs that repeat bit for bit (same seed, card kind and software): experiments.run puts
+    # --xla_gpu_deterministic_ops=true in XLA_FLAGS before JAX starts (deterministic scatter,
+    # reductions and matmuls, no autotuning), at a speed cost. On the CPU runs repeat anyway.
+    deterministic: bool = False
     # A branch: start this (new) run from another run directory's checkpoint, its whole state
     # (parameters, optimisers, replay, λ, envs, keys, step) and its metrics up to that step, under
     # this run's config, which may change any key whose arrays keep their shapes (e.g. the
@@ -461,3 +466,24 @@ def compose(overrides: list[str] | None = None) -> RunConfig:
     with initialize_config_module("experiments.conf", version_base=None):
         node = hydra_compose("config", overrides=list(overrides or []))
     return from_dictconfig(node)
+
+
+DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def with_deterministic_flag(xla_flags: str) -> str:
+    """`xla_flags` (an XLA_FLAGS value) with DETERMINISTIC_FLAG, replacing any other value of it."""
+    name = DETERMINISTIC_FLAG.split("=")[0]
+    kept = [f for f in xla_flags.split() if f.split("=")[0] != name]
+    return " ".join([*kept, DETERMINISTIC_FLAG])
+
+
+def has_deterministic_flag(xla_flags: str) -> bool:
+    """True if `xla_flags` turns XLA's deterministic GPU ops on (its last setting wins)."""
+    name = DETERMINISTIC_FLAG.split("=")[0]
+    values = [
+        f.split("=", 1)[1] if "=" in f else "true"
+        for f in xla_flags.split()
+        if f.split("=")[0] == name
+    ]
+    return bool(values) and values[-1].lower() in ("true", "1")

@@ -92,6 +92,10 @@ def main(node: DictConfig) -> None:
     except config_lib.ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)
+    if cfg.deterministic:  # XLA reads its flags when the backend starts, below
+        os.environ["XLA_FLAGS"] = config_lib.with_deterministic_flag(
+            os.environ.get("XLA_FLAGS", "")
+        )
     import jax  # after the config checks: starting the backend takes a moment
 
     # The preset chosen now; a saved run's was checked (or forced) when it started.

@@ -458,10 +458,25 @@ def _crossed(before: int, after: int, every: int) -> bool:
     return after // every > before // every
 
 
+def check_deterministic(cfg: config_lib.RunConfig, backend: str | None = None) -> None:
+    """ConfigError if `deterministic=true` asks for what this process cannot give: on a GPU,
+    XLA's deterministic ops must be in XLA_FLAGS before JAX started (experiments.run puts them
+    there; a caller of `train` in its own process must). On a CPU runs repeat without them."""
+    if not cfg.deterministic or (backend or jax.default_backend()) == "cpu":
+        return
+    if not config_lib.has_deterministic_flag(os.environ.get("XLA_FLAGS", "")):
+        raise config_lib.ConfigError(
+            f"deterministic=true: XLA_FLAGS lacks {config_lib.DETERMINISTIC_FLAG}, which must be "
+            "set before JAX starts (python -m experiments.run sets it; in your own process, set "
+            "the environment variable before importing jax)"
+        )
+
+
 def train(cfg: config_lib.RunConfig) -> dict:
     """Train (or resume) the run `cfg` describes; returns the summary also saved as summary.json."""
     if cfg.distributed:
         jax.distributed.initialize()
+    check_deterministic(cfg)
     cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
     chief = jax.process_index() == 0
     plan = plan_init(cfg)  # before the run dir is touched: a bad init_from leaves nothing behind
@@ -568,7 +583,12 @@ def train(cfg: config_lib.RunConfig) -> dict:
             seconds = time.perf_counter() - start
             wall += seconds
             before, step = step, int(metrics.pop("step"))
-            if late_warmup is None and run.late_epoch is not None and epoch is not run.late_epoch:
+            if (
+                late_warmup is None
+                and run.late_epoch is not None
+                and epoch is not run.late_epoch
+                and cfg.steps > cfg.late_lookahead.start  # this invocation can reach the switch
+            ):
                 late_warmup = run.warm_late_epoch(state)
             if metrics.get("episode/count", 0) == 0:
                 metrics = {k: v for k, v in metrics.items() if not k.startswith("episode/")}

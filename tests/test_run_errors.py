@@ -402,10 +402,11 @@ def test_late_lookahead_switches_at_its_step_and_after_resume(tmp_path, monkeypa
         (300, "late"),
         (400, "late"),
     ]
-    # The late stage compiled in a thread after each invocation's first early epoch, on the
-    # state's shapes only, and the switch waited for it.
+    # The late stage compiled in a thread after the first early epoch of the invocation that
+    # reaches the switch (not of the first, whose steps=200 end before it), on the state's
+    # shapes only, and the switch waited for it.
     abstract = {"step": "ShapeDtypeStruct", "params": "ShapeDtypeStruct"}
-    assert _ScheduleRun.precompiled == [abstract, abstract]
+    assert _ScheduleRun.precompiled == [abstract]
     assert _ScheduleRun.late_saw_compiled == [True, True]
     lines = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
     horizons = [(r["step"], r["shield/horizon"]) for r in lines if "shield/horizon" in r]
@@ -478,3 +479,29 @@ def test_resume_with_only_logdir_takes_the_saved_config(tmp_path):
     # A resumable key is still checked.
     with pytest.raises(config_lib.ConfigError, match="eval_actions: got 'greedy'"):
         resume([f"logdir={logdir}", "eval_actions=greedy"])
+
+
+def test_deterministic_flag_and_its_check(monkeypatch):
+    """deterministic=true: the XLA flag is added once (replacing another value of it), and a GPU
+    process whose XLA_FLAGS lack it is refused by name; the CPU needs no flag."""
+    from experiments import config, train
+
+    flag = config.DETERMINISTIC_FLAG
+    assert config.with_deterministic_flag("") == flag
+    assert (
+        config.with_deterministic_flag("--a=1 --xla_gpu_deterministic_ops=false") == f"--a=1 {flag}"
+    )
+    assert config.with_deterministic_flag(flag) == flag
+    assert config.has_deterministic_flag(f"--a=1 {flag}")
+    assert not config.has_deterministic_flag(f"{flag} --xla_gpu_deterministic_ops=false")
+    assert not config.has_deterministic_flag("--xla_gpu_deterministic_ops_other=true")
+    cfg = config.compose(["env=point_circle1", "preset=debug", "deterministic=true"])
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    with pytest.raises(config.ConfigError, match="XLA_FLAGS lacks --xla_gpu_deterministic_ops"):
+        train.check_deterministic(cfg, backend="gpu")
+    train.check_deterministic(cfg, backend="cpu")
+    train.check_deterministic(dataclasses.replace(cfg, deterministic=False), backend="gpu")
+    monkeypatch.setenv("XLA_FLAGS", config.with_deterministic_flag(os.environ["XLA_FLAGS"]))
+    train.check_deterministic(cfg, backend="gpu")
+    with pytest.raises(Exception, match="deterministic"):  # Hydra's typed schema refuses it
+        config.compose(["env=point_circle1", "preset=debug", "deterministic=maybe"])

@@ -47,15 +47,22 @@ def runs(tmp_path_factory):
     run(1024, resumed)
     assert max(r["step"] for r in _records(resumed)) == 1024
     stdout, stderr = io.StringIO(), io.StringIO()
-    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}"]
+    # deterministic may change on resume (on the CPU it changes nothing: test_resume_is_exact).
+    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}", "deterministic=true"]
     with (
         pytest.MonkeyPatch.context() as patch,
         contextlib.redirect_stdout(stdout),
         contextlib.redirect_stderr(stderr),
     ):
         patch.setattr(sys, "argv", argv)
+        patch.setenv(
+            "XLA_FLAGS", os.environ.get("XLA_FLAGS", "") + " --xla_gpu_deterministic_ops=false"
+        )
         run_cli.main()
-    result = types.SimpleNamespace(stdout=stdout.getvalue(), stderr=stderr.getvalue())
+        xla_flags = os.environ["XLA_FLAGS"]
+    result = types.SimpleNamespace(
+        stdout=stdout.getvalue(), stderr=stderr.getvalue(), xla_flags=xla_flags
+    )
     return straight, resumed, result
 
 
@@ -73,6 +80,9 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     run_dir, result = cli_run
     assert "done: 2048 env steps" in result.stdout
     assert f"resuming {run_dir} at env step 1024" in result.stderr
+    # deterministic=true put XLA's deterministic GPU ops in XLA_FLAGS, replacing an earlier =false.
+    assert result.xla_flags.split()[-1] == "--xla_gpu_deterministic_ops=true"
+    assert "--xla_gpu_deterministic_ops=false" not in result.xla_flags
     assert "on 2 device(s)" in result.stderr
     assert "shield: looks ahead 3 steps, threshold 1" in result.stderr
     records = _records(run_dir)
