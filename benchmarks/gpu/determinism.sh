@@ -5,6 +5,10 @@
 # $OUT/determinism.json: per pair, equal or the first differing step and keys, and each run's
 # median env steps/s (the small preset's, not the paper scale's speed cost).
 #   bash benchmarks/gpu/determinism.sh            (STEPS=8192 by default; ≈ 4 × 1 min)
+# Run 2026-12-24 on an H200 with STEPS=6144 under `timeout 330` (a loan's last minutes): the true
+# pair ran (91 s and 42 s, the second from the compilation cache) and was equal; the call's limit
+# cut the first false run, and a second call ran the second false run alone
+# (benchmarks/results/determinism_small_h200/). Give it ≥ 360 s after the machine's start.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 STEPS=${STEPS:-8192}
