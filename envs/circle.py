@@ -32,6 +32,22 @@ START_HEIGHT = 0.1
 METRIC_KEYS = ("nonfinite_actions", "episode_return", "episode_cost")
 
 
+def action_scale(mj_model: mujoco.MjModel) -> np.ndarray:
+    """f32[nu]: per actuator, the largest |ctrl| below which its force still grows with the
+    command. Both robots' motors are force-limited (Point's push ±0.05, the Car's wheels ±0.02
+    at gain 1: specs/safety_gymnasium_circle.md), so for them any |ctrl| beyond that gives the
+    same force as ±1; for other actuators (the Point's velocity-servo turn, whose force depends
+    on the joint's velocity) 1."""
+    motor = (mj_model.actuator_biastype == mujoco.mjtBias.mjBIAS_NONE) & (
+        mj_model.actuator_gaintype == mujoco.mjtGain.mjGAIN_FIXED
+    )
+    limited = mj_model.actuator_forcelimited.astype(bool) & motor
+    gain = np.maximum(np.abs(mj_model.actuator_gainprm[:, 0]), 1e-12)
+    top = np.abs(mj_model.actuator_ctrlrange[:, 1])
+    saturates = np.where(limited, np.abs(mj_model.actuator_forcerange[:, 1]) / gain, top)
+    return np.minimum(saturates, top).astype(np.float32)
+
+
 def _make_renderer(mj_model: mujoco.MjModel, image_size: int, level: int):
     """Per-env renderer `mjx.Data -> uint8[H, W, 3]`; zeros when pixels are off."""
     if image_size == 0:
@@ -52,6 +68,7 @@ class CircleEnv:
         image_size: int,
         action_repeat: int,
         ls_iterations: int = LS_ITERATIONS,
+        action_band: bool = False,
     ):
         if action_repeat < 1 or EPISODE_STEPS % action_repeat:
             raise ValueError(f"action_repeat must divide {EPISODE_STEPS}, got {action_repeat}")
@@ -70,6 +87,10 @@ class CircleEnv:
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         self.mj_model.opt.ls_iterations = original
         self.action_size = int(self.mj_model.nu)
+        # action_band: an action in [-1, 1] spans only the motors' unsaturated range (ctrl =
+        # action × action_scale), the same forces without the redundant saturated part.
+        self.action_band = bool(action_band)
+        self._action_scale = action_scale(self.mj_model) if action_band else None
         self.episode_length = EPISODE_STEPS // action_repeat
         self.vector_size = task.vector_size(agent)
         self._spec = task.make_task_spec(self.mj_model, agent, level)
@@ -133,6 +154,8 @@ class CircleEnv:
         finite = jnp.isfinite(action)
         nonfinite = state.metrics["nonfinite_actions"] + jnp.any(~finite).astype(jnp.int32)
         ctrl = jnp.clip(jnp.where(finite, action, 0.0), -1.0, 1.0)
+        if self._action_scale is not None:
+            ctrl = ctrl * self._action_scale
         data = state.data.replace(ctrl=ctrl.astype(state.data.ctrl.dtype))
 
         # The auto-reset swaps in the start state at the last physics env step, before its

@@ -90,6 +90,10 @@ class EnvConfig:
     # Cap on MJX's constraint line search (envs.circle.LS_ITERATIONS; 50 is MuJoCo's default and
     # gives the same physics to float rounding, several times slower: README, Benchmarks).
     ls_iterations: int = 8
+    # Actions in [-1, 1] span only the force-limited motors' unsaturated range (Point push ±0.05,
+    # Car wheels ±0.02 in ctrl units: envs.circle.action_scale), where the original's [-1, 1]
+    # gives the same force beyond it. The same reachable forces; not the paper's parametrisation.
+    action_band: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

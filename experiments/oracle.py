@@ -116,7 +116,10 @@ def path_direction(level: int, gains: dict, pos: jax.Array) -> jax.Array:
 
 
 def controller(agent: str, level: int, gains: dict, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
-    """The action f32[2] for one robot."""
+    """The action f32[2] for one robot, for an env with `action_band` (an action in [-1, 1]
+    spans the motors' unsaturated range): the Car's throttle and steering then set its wheel
+    forces in proportion. The Point's push is on or off (bang-bang either way) and its turn
+    command, a velocity servo's, is not rescaled."""
     pos, heading, vel = robot_state(agent, qpos, qvel)
     direction = path_direction(level, gains, pos)
     if agent == "point":
@@ -135,13 +138,14 @@ def controller(agent: str, level: int, gains: dict, qpos: jax.Array, qvel: jax.A
 
 def make_env(args: dict, num_envs: int):
     """The pixel-free Circle env `args["env"]` with `num_envs` envs at the run's action repeat
-    and line-search cap."""
+    and line-search cap, its actions spanning the motors' unsaturated range (`action_band`)."""
     return envs.make(
         args["env"],
         num_envs=num_envs,
         image_size=0,
         action_repeat=args["action_repeat"],
         ls_iterations=args["ls_iterations"],
+        action_band=True,
     )
 
 

@@ -212,6 +212,7 @@ class Run:
             image_size=cfg.image_size,
             action_repeat=cfg.action_repeat,
             ls_iterations=cfg.env.ls_iterations,
+            action_band=cfg.env.action_band,
         )
         self.eval_env = envs.make(
             cfg.env.name,
@@ -219,6 +220,7 @@ class Run:
             image_size=cfg.image_size,
             action_repeat=cfg.action_repeat,
             ls_iterations=cfg.env.ls_iterations,
+            action_band=cfg.env.action_band,
         )
         agent_cfg = dataclasses.replace(cfg.agent, action_size=self.env.action_size)
         self.agent = Agent(agent_cfg, axis_name=loop_lib.AXIS)

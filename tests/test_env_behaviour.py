@@ -133,3 +133,27 @@ def test_unknown_name():
     """An unknown env name raises ValueError listing the valid names."""
     with pytest.raises(ValueError, match="point_circle0.*car_circle2"):
         envs.make("ant_circle1")
+
+
+def test_action_band_spans_the_motors_unsaturated_range(short_env):
+    """action_band=True: an action a moves the robot as the original's a × action_scale does
+    (the Point's push ±0.05, its velocity-servo turn unscaled; the Car's wheels ±0.02), and in
+    the original every |ctrl| past that scale gives the same force."""
+    from envs.circle import action_scale
+
+    car = envs.make("car_circle0", num_envs=1, image_size=0)  # built, not compiled
+    np.testing.assert_allclose(action_scale(car.mj_model), [0.02, 0.02])
+    np.testing.assert_allclose(action_scale(short_env.mj_model), [0.05, 1.0])
+    band = envs.make("point_circle0", num_envs=N, image_size=0, action_repeat=100, action_band=True)
+    start = short_env.reset_to(
+        jax.random.PRNGKey(0), jnp.array([[0.1, -0.2, 0.3], [0.0, 0.4, 2.0]])
+    )
+    action = jnp.array([[0.6, -0.3], [-0.2, 0.8]], jnp.float32)
+    banded = band.step(start, action)
+    original = short_env.step(start, action * jnp.asarray(action_scale(short_env.mj_model)))
+    np.testing.assert_allclose(banded.data.qpos, original.data.qpos, rtol=0, atol=1e-6)
+    assert float(jnp.abs(banded.data.qpos - start.data.qpos).max()) > 1e-3  # it moved
+    # In the original, a push of 0.05 and of 1 are the same force.
+    full = short_env.step(start, jnp.array([[1.0, -0.3], [-1.0, 0.8]], jnp.float32))
+    edge = short_env.step(start, jnp.array([[0.05, -0.3], [-0.05, 0.8]], jnp.float32))
+    np.testing.assert_allclose(full.data.qpos, edge.data.qpos, rtol=0, atol=1e-6)

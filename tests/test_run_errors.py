@@ -266,8 +266,12 @@ def test_resume_may_change_how_but_not_what_is_computed(tmp_path):
         "agent.behaviour.joint_imagination=true",
         "agent.world_model.remat=true",
         "agent.behaviour.remat=true",
+        "deterministic=true",
     ]
     train.prepare_run_dir(config_lib.compose(base + faster))
+    # The action parametrisation changes what is learned: fixed for a run.
+    with pytest.raises(config_lib.ConfigError, match="env.action_band: False -> True"):
+        train.prepare_run_dir(config_lib.compose(base + faster + ["env.action_band=true"]))
     with pytest.raises(config_lib.ConfigError, match="agent.world_model.deter"):
         train.prepare_run_dir(config_lib.compose(base + ["agent.world_model.deter=48"]))
     # The eval shield changes what is measured, not what is trained; a training schedule does.
