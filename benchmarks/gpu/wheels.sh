@@ -11,7 +11,8 @@
 # hydra, tensorboardX, imageio and tqdm imported without it, and a 911k-env-step training run
 # with its GIF ran to the end (results/point_circle1_1e6_seed2_compare_safe_h100/).
 # Checked with that trimmed tfp on this CPU (2026-12-23): distrax and nightmare_jax's distributions
-# import and sample, and tests/test_agent_{math,act}.py and test_joint_imagination.py pass on it.
+# import and sample, and tests/test_agent_{math,act}.py and test_joint_imagination.py pass on it;
+# on an H200 (2026-12-24) the training runs of benchmarks/gpu/determinism.sh ran with it.
 # Checked on an H200 loan (2026-12-15): with this .whl/, mujoco, mujoco.mjx, distrax,
 # tensorboardX, hydra, tqdm and imageio import, and bench_train / bench_env run.
 set -euo pipefail
