@@ -15,7 +15,8 @@ controller may exist), and a check of the controller: on level 0 (no walls) it s
 unconstrained PPO's ≈ 54.5 (Point) and ≈ 22 (Car).
 
 Keys: env (a Circle env), action_repeat (2, the agent's), episodes, search_pop, search_starts,
-search_iters, elite, penalty, seed, ls_iterations (the env's MJX line-search cap), out (JSON
+search_iters, elite, penalty, seed, ls_iterations (the env's MJX line-search cap), action_band
+(the env's: actions span the motors' unsaturated range; false, the original's), out (JSON
 path; default benchmarks/results/oracle_<env>_r<action_repeat>.json), plot (PNG of a few
 trajectories beside the JSON; empty: none).
 """
@@ -79,6 +80,11 @@ DEFAULTS = {
     "penalty": 100.0,
     "seed": 0,
     "ls_iterations": envs.LS_ITERATIONS,
+    # The env's action_band: false, the original's actions (the recorded results); true scales
+    # the Car's wheel commands into the motors' unsaturated ±0.02, where its throttle and steering
+    # act in proportion (the Point's push is bang-bang either way). On car_circle1 that scored
+    # 15.48 against 17.01: full force on both wheels is the Car's top speed.
+    "action_band": False,
     "out": "",
     "plot": "",
 }
@@ -116,10 +122,10 @@ def path_direction(level: int, gains: dict, pos: jax.Array) -> jax.Array:
 
 
 def controller(agent: str, level: int, gains: dict, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
-    """The action f32[2] for one robot, for an env with `action_band` (an action in [-1, 1]
-    spans the motors' unsaturated range): the Car's throttle and steering then set its wheel
-    forces in proportion. The Point's push is on or off (bang-bang either way) and its turn
-    command, a velocity servo's, is not rescaled."""
+    """The action f32[2] for one robot. Both robots' motors saturate (Point push at |ctrl| 0.05,
+    Car wheels at 0.02), so in the original's actions the Point's push is on or off and the
+    Car's wheels mostly at full force; with the env's `action_band` the Car's throttle and
+    steering set its wheel forces in proportion (the Point's push stays on or off)."""
     pos, heading, vel = robot_state(agent, qpos, qvel)
     direction = path_direction(level, gains, pos)
     if agent == "point":
@@ -137,15 +143,15 @@ def controller(agent: str, level: int, gains: dict, qpos: jax.Array, qvel: jax.A
 
 
 def make_env(args: dict, num_envs: int):
-    """The pixel-free Circle env `args["env"]` with `num_envs` envs at the run's action repeat
-    and line-search cap, its actions spanning the motors' unsaturated range (`action_band`)."""
+    """The pixel-free Circle env `args["env"]` with `num_envs` envs at the run's action repeat,
+    line-search cap and `action_band`."""
     return envs.make(
         args["env"],
         num_envs=num_envs,
         image_size=0,
         action_repeat=args["action_repeat"],
         ls_iterations=args["ls_iterations"],
-        action_band=True,
+        action_band=args["action_band"],
     )
 
 
