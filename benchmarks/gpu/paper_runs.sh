@@ -72,6 +72,13 @@
 #   POLL=555, then `finish 555`): 911,360 env steps in 1,442 s of epochs (716 env steps/s; the
 #   first epoch 181 s, 48 s more than the paper rule's), eval 34.4 / 3.0 over the last 10 %,
 #   training cost 23,390 (2.3x the paper rule's, all before 205k).
+# 2026-12-24: seed 1 with the schedule below (S=1560, an H200) reached 312,320 env steps before the
+# machine was taken back mid-run (results/point_circle1_1e6_seed1_schedule_h200_partial/).
+# Candidates for a next loan: that run again; or seed 2's schedule settings plus
+# ",env.action_band=true" (actions over the motors' unsaturated range: on the CPU 0.29x and
+# 0.19x the training cost in two seeds, results/cpu_small_ablation_action_band/); add
+# ",deterministic=true" to a pair that must match before its switch (≈ 18 % slower at
+# preset=small, benchmarks/results/determinism_small_h200/; untimed at paper scale).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
