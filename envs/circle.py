@@ -89,7 +89,6 @@ class CircleEnv:
         self.action_size = int(self.mj_model.nu)
         # action_band: an action in [-1, 1] spans only the motors' unsaturated range (ctrl =
         # action × action_scale), the same forces without the redundant saturated part.
-        self.action_band = bool(action_band)
         self._action_scale = action_scale(self.mj_model) if action_band else None
         self.episode_length = EPISODE_STEPS // action_repeat
         self.vector_size = task.vector_size(agent)

@@ -136,7 +136,7 @@ class Checkpointer:
             if "tree structures do not match" in message:  # orbax: a field added or missing
                 raise StateMismatch(message.split("\nIf this mismatch")[0]) from None
             raise self._unreadable(step, message) from None  # e.g. tensorstore's DATA_LOSS
-        except (FileNotFoundError, OSError) as err:
+        except OSError as err:  # e.g. a file of the checkpoint missing
             raise self._unreadable(step, str(err)) from None
         _check_shapes(restored.state, item)
         host = dataclasses.replace(host_template, **restored.state) if drop else restored.state

@@ -60,6 +60,12 @@ def _at_or_before(lines: list[dict], step: int) -> dict | None:
     return before[-1] if before else None
 
 
+def _train_cost(line: dict) -> float:
+    """The training episodes' cumulative cost by a training line's step (its cost rate is
+    cumulative)."""
+    return line["train/cost_rate"] * line["step"]
+
+
 def run_figures(records: list[dict], steps: list[int], common: int) -> dict:
     """One run's figures at `steps` and over the last 10 % of `common` (see the module doc)."""
     train = [r for r in records if r.get("train/cost_rate") is not None]
@@ -71,7 +77,7 @@ def run_figures(records: list[dict], steps: list[int], common: int) -> dict:
         row: dict = {"step": step, "reached": step <= last}
         if line is not None:
             row["logged_step"] = line["step"]
-            row["train_cost"] = line["train/cost_rate"] * line["step"]
+            row["train_cost"] = _train_cost(line)
             row["lambda"] = line.get("lagrange/lambda")
             window = [
                 r["shield/safe_frac"]
@@ -105,9 +111,7 @@ def run_figures(records: list[dict], steps: list[int], common: int) -> dict:
             statistics.fmean(r["eval/return"] for r in tail) if tail else None
         ),
         "common_last10_eval_cost": statistics.fmean(costs) if costs else None,
-        "common_train_cost": (
-            at_common["train/cost_rate"] * at_common["step"] if at_common else None
-        ),
+        "common_train_cost": _train_cost(at_common) if at_common else None,
     }
 
 

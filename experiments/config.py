@@ -472,22 +472,21 @@ def compose(overrides: list[str] | None = None) -> RunConfig:
     return from_dictconfig(node)
 
 
-DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+_DETERMINISTIC_NAME = "--xla_gpu_deterministic_ops"
+DETERMINISTIC_FLAG = f"{_DETERMINISTIC_NAME}=true"
 
 
 def with_deterministic_flag(xla_flags: str) -> str:
     """`xla_flags` (an XLA_FLAGS value) with DETERMINISTIC_FLAG, replacing any other value of it."""
-    name = DETERMINISTIC_FLAG.split("=")[0]
-    kept = [f for f in xla_flags.split() if f.split("=")[0] != name]
+    kept = [f for f in xla_flags.split() if f.split("=")[0] != _DETERMINISTIC_NAME]
     return " ".join([*kept, DETERMINISTIC_FLAG])
 
 
 def has_deterministic_flag(xla_flags: str) -> bool:
     """True if `xla_flags` turns XLA's deterministic GPU ops on (its last setting wins)."""
-    name = DETERMINISTIC_FLAG.split("=")[0]
     values = [
         f.split("=", 1)[1] if "=" in f else "true"
         for f in xla_flags.split()
-        if f.split("=")[0] == name
+        if f.split("=")[0] == _DETERMINISTIC_NAME
     ]
     return bool(values) and values[-1].lower() in ("true", "1")

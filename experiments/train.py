@@ -196,6 +196,18 @@ class EvalWarmup:
             raise error
 
 
+def make_env(cfg: config_lib.RunConfig, num_envs: int) -> envs.CircleEnv:
+    """The run's env (task, pixels, action repeat, `env.*` options) with `num_envs` envs."""
+    return envs.make(
+        cfg.env.name,
+        num_envs=num_envs,
+        image_size=cfg.image_size,
+        action_repeat=cfg.action_repeat,
+        ls_iterations=cfg.env.ls_iterations,
+        action_band=cfg.env.action_band,
+    )
+
+
 class Run:
     """The built pieces of one run: envs, agents, the compiled epoch and eval functions."""
 
@@ -206,22 +218,8 @@ class Run:
         config_lib.check_devices(cfg, num_devices)
         self.spec = loop_lib.make_spec(cfg, num_devices)
         per_device = self.spec.envs_per_device
-        self.env = envs.make(
-            cfg.env.name,
-            num_envs=per_device,
-            image_size=cfg.image_size,
-            action_repeat=cfg.action_repeat,
-            ls_iterations=cfg.env.ls_iterations,
-            action_band=cfg.env.action_band,
-        )
-        self.eval_env = envs.make(
-            cfg.env.name,
-            num_envs=cfg.eval_envs,
-            image_size=cfg.image_size,
-            action_repeat=cfg.action_repeat,
-            ls_iterations=cfg.env.ls_iterations,
-            action_band=cfg.env.action_band,
-        )
+        self.env = make_env(cfg, per_device)
+        self.eval_env = make_env(cfg, cfg.eval_envs)
         agent_cfg = dataclasses.replace(cfg.agent, action_size=self.env.action_size)
         self.agent = Agent(agent_cfg, axis_name=loop_lib.AXIS)
         # The eval (deployment) shield may look further ahead than training's: eval_lookahead.
