@@ -52,11 +52,11 @@ FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and
 if [ "$1" = j ]; then
   for shape in "64 64 170" "128 32 340"; do
     read -r batch length limit <<< "$shape"
-    timeout $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
+    timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
       agent.batch_length=$length $FAST repeats=3 trace_dir=/tmp/prof_b${batch}_t$length \
       out=$OUT/profile_b${batch}_t$length.json 2>&1 | grep -v warp | tail -16
   done
-  timeout $((590 - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=128 \
+  timeout --foreground $((590 - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=128 \
     agent.batch_size=128 agent.batch_length=32 $FAST out=$OUT/train_point_b128_t32_n128.json \
     2>&1 | grep -v warp | tail -9
   exit 0
@@ -66,7 +66,7 @@ if [ "$1" = g ]; then
   IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 240|64 128 420}"
   for shape in "${shapes[@]}"; do
     read -r envs batch limit <<< "$shape"
-    timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=$envs \
+    timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=$envs \
       agent.batch_size=$batch $FAST out=$OUT/train_point_b${batch}_n${envs}_bf16.json 2>&1 \
       | grep -v warp | tail -9
   done
@@ -77,7 +77,7 @@ fi
 if [ "$1" = h ]; then
   for shape in "64 false 200" "64 true 390" "128 true 590"; do
     read -r batch remat limit <<< "$shape"
-    timeout $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
+    timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
       $FAST agent.world_model.remat=$remat agent.behaviour.remat=$remat repeats=3 \
       trace_dir=/tmp/prof_b${batch}_$remat out=$OUT/profile_b${batch}_remat_$remat.json 2>&1 \
       | grep -v warp | tail -16
@@ -86,7 +86,7 @@ if [ "$1" = h ]; then
 elif [ "$1" = i ]; then
   for shape in "128 330" "64 590"; do
     read -r batch limit <<< "$shape"
-    timeout $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=64 \
+    timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=64 \
       agent.batch_size=$batch $FAST agent.world_model.remat=true agent.behaviour.remat=true \
       out=$OUT/train_point_b${batch}_n64_remat.json 2>&1 | grep -v warp | tail -9
   done
@@ -94,11 +94,11 @@ elif [ "$1" = i ]; then
 fi
 if [ "$1" = a ]; then
   export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
-  timeout 320 python -m experiments.bench_train epochs=1 agent.batch_size=64 \
+  timeout --foreground 320 python -m experiments.bench_train epochs=1 agent.batch_size=64 \
     agent.compute_dtype=bfloat16 out=$OUT/train_point_b64_bf16.json 2>&1 | grep -v warp | tail -12
   for dtype in float32 bfloat16; do
     share=1; [ $dtype = float32 ] && share=2  # float32 gets half of what is left
-    timeout $(((590 - SECONDS) / share)) python -m experiments.profile_train \
+    timeout --foreground $(((590 - SECONDS) / share)) python -m experiments.profile_train \
       agent.batch_size=64 agent.compute_dtype=$dtype repeats=3 trace_dir=/tmp/prof_$dtype \
       out=$OUT/profile_b64_$dtype.json 2>&1 | grep -v warp | tail -22
     mkdir -p $OUT/traces/$dtype
@@ -110,12 +110,12 @@ if [ "$1" = a ]; then
 elif [ "$1" = d ]; then
   for joint in false true; do
     share=1; [ $joint = false ] && share=2  # the first gets half of what is left
-    timeout $(((590 - SECONDS) / share)) python -m experiments.profile_train \
+    timeout --foreground $(((590 - SECONDS) / share)) python -m experiments.profile_train \
       agent.behaviour.joint_imagination=$joint repeats=3 trace_dir=/tmp/prof_joint_$joint \
       out=$OUT/profile_b64_bf16_joint_$joint.json 2>&1 | grep -v warp | tail -14
   done
 elif [ "$1" = f ]; then
-  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs ${F_ENVS:-car_circle1,point_circle1} \
+  timeout --foreground $((590 - SECONDS)) python -m experiments.bench_env --envs ${F_ENVS:-car_circle1,point_circle1} \
     --sizes 32,1024 --image-sizes 64 --ls-iterations 8,50 --out $OUT/env_ls_cap.json 2>&1 \
     | grep -v warp | tail -12
 elif [ "$1" = e ]; then
@@ -126,7 +126,7 @@ elif [ "$1" = e ]; then
       matmul_joint) extra="$NEW"; limit=$((SECONDS + 160)) ;;
       *) extra="$NEW agent.scan_unroll=2"; limit=${E_LIMIT:-400} ;;
     esac
-    timeout $((limit - SECONDS)) python -m experiments.profile_train $extra repeats=3       trace_dir=/tmp/prof_$variant out=$OUT/profile_b64_bf16_$variant.json 2>&1       | grep -v warp | tail -14
+    timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train $extra repeats=3       trace_dir=/tmp/prof_$variant out=$OUT/profile_b64_bf16_$variant.json 2>&1       | grep -v warp | tail -14
   done
   python - "$OUT" > $OUT/faster.txt <<'PY'
 import json, os, sys
@@ -146,8 +146,8 @@ print(",".join(out))
 PY
   echo "faster: $(cat $OUT/faster.txt)"
 else
-  timeout $((400 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \
+  timeout --foreground $((400 - SECONDS)) python -m experiments.bench_env --envs car_circle1 --sizes 16384 \
     --image-sizes 64 --out $OUT/env_car_16384.json 2>&1 | grep -v warp | tail -4
-  timeout $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1 \
+  timeout --foreground $((590 - SECONDS)) python -m experiments.bench_env --envs car_circle1 \
     --sizes 1024,16384 --image-sizes 0 --out $OUT/env_car_physics.json 2>&1 | grep -v warp | tail -4
 fi

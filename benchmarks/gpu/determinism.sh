@@ -9,12 +9,17 @@
 # pair ran (91 s and 42 s, the second from the compilation cache) and was equal; the call's limit
 # cut the first false run, and a second call ran the second false run alone
 # (benchmarks/results/determinism_small_h200/). Give it ≥ 360 s after the machine's start.
+# (That cut left its python running into the next call: GNU timeout puts its command in a process
+# group of its own, out of reach of a kill of the caller's group. The runs' timeout now keeps
+# them in the caller's group (--foreground), and a run left over from an earlier call is killed
+# at the start.)
+pkill -f "logdir=/tmp/det/" 2>/dev/null
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 STEPS=${STEPS:-8192}
 for det in true false; do
   for i in 1 2; do
-    timeout 240 python -m experiments.run env=point_circle1 preset=small steps=$STEPS seed=0 \
+    timeout --foreground 240 python -m experiments.run env=point_circle1 preset=small steps=$STEPS seed=0 \
       deterministic=$det logdir=/tmp/det/${det}_$i eval_every=10000000 checkpoint_every=10000000 \
       video=false 2>&1 | grep -v warp | tail -2
   done

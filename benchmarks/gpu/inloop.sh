@@ -30,10 +30,10 @@ SWEEP="preset=full n=$NS in_loop_n=$NS in_loop=16 repeats=20 profile_n=$NS"
 if [ -n "$ONLY_N" ]; then MORE="unrolled_n= prototype_n="
 elif [ -n "$SHORT" ]; then MORE="unrolled_n=1024 prototype_n="
 else MORE="unrolled_n=1,1024 prototype_n=1"; fi
-timeout $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP $MORE h=15 \
+timeout --foreground $((${FIRST_UNTIL:-430} - SECONDS)) python -m experiments.bench_lookahead $SWEEP $MORE h=15 \
   compare_safe_n= cem_n=1024 cem_h=15 prototype_h=15 out=$OUT/inloop_default.json 2>&1 \
   | grep -v warp | tail -70
 [ -n "$SHORT" ] && exit 0
-timeout $((${UNTIL:-575} - SECONDS)) python -m experiments.bench_lookahead preset=full h=5,30 \
+timeout --foreground $((${UNTIL:-575} - SECONDS)) python -m experiments.bench_lookahead preset=full h=5,30 \
   n= unrolled_n= cem_n= prototype_n= compare_safe_n= in_loop_n=1,1024 in_loop=16 repeats=20 profile_n= \
   out=$OUT/inloop_h5_h30.json 2>&1 | grep -v warp | tail -14

@@ -8,8 +8,8 @@
 #    line-search rows if time is left).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
-timeout 280 python -m experiments.bench_lookahead preset=full h=15 n=1,1024 unrolled_n= cem_n= \
+timeout --foreground 280 python -m experiments.bench_lookahead preset=full h=15 n=1,1024 unrolled_n= cem_n= \
   prototype_n= compare_safe_n=1024 in_loop_n=1,1024 in_loop=16 repeats=20 out=$OUT/inloop_min.json 2>&1 \
   | grep -v warp | tail -20
-G_SHAPES="64 128 $((${UNTIL:-585} - SECONDS))" timeout $((${UNTIL:-588} - SECONDS)) \
+G_SHAPES="64 128 $((${UNTIL:-585} - SECONDS))" timeout --foreground $((${UNTIL:-588} - SECONDS)) \
   bash benchmarks/gpu/b64.sh g

@@ -173,9 +173,9 @@ case $1 in
     limit=${2:-575}
     for spec in $RUNS; do
       name=$(name_of "$spec"); run=$(cat $ROOT/$name.current); mkdir -p $OUT/$name
-      timeout $(((limit - SECONDS) / 2)) python -m experiments.compare_modes $ROOT/$run \
+      timeout --foreground $(((limit - SECONDS) / 2)) python -m experiments.compare_modes $ROOT/$run \
         --episodes 16 $CM_ARGS --out $OUT/$name/compare_modes.json 2>&1 | grep -v warp | tail -14
-      timeout $((limit - SECONDS)) python -m experiments.probe_safety $ROOT/$run \
+      timeout --foreground $((limit - SECONDS)) python -m experiments.probe_safety $ROOT/$run \
         --modes safe,control --out $OUT/$name/probe_safety.json 2>&1 | grep -v warp | tail -12
     done ;;
   finish)

@@ -19,14 +19,14 @@ VARIANTS=("" "agent.scan_unroll=8" "agent.compute_dtype=bfloat16" "agent.batch_s
   "agent.batch_size=32 agent.compute_dtype=bfloat16 agent.scan_unroll=8")
 name() { [ -z "$1" ] && echo baseline || echo "$1" | tr ' .=' '-__'; }
 if [ "$1" = a ]; then
-  timeout 280 python -m experiments.bench_lookahead preset=full n=1,16,256,1024,4096 h=15 \
+  timeout --foreground 280 python -m experiments.bench_lookahead preset=full n=1,16,256,1024,4096 h=15 \
     prototype_n=1 prototype_h=15 cem_n=1024 cem_h=15 unrolled_n=1,1024 repeats=20 \
     out=$OUT/lookahead_h15.json 2>&1 | grep -v warp | tail -32
   for wave in "0 1 2" "3 4"; do  # two waves: all five at once may not fit the GPU's memory
     if [ "$wave" = "3 4" ]; then limit=$((575 - SECONDS)); else limit=$(((575 - SECONDS) / 2)); fi
     for i in $wave; do
       v=${VARIANTS[$i]}
-      XLA_PYTHON_CLIENT_PREALLOCATE=false timeout $limit \
+      XLA_PYTHON_CLIENT_PREALLOCATE=false timeout --foreground $limit \
         python -m experiments.bench_train epochs=1 $v out=$OUT/warm_$(name "$v").json \
         > $OUT/warm_$(name "$v").log 2>&1 &
     done
@@ -37,7 +37,7 @@ else  # b [INDEX ...]: those variants (default all), in that order
   shift
   for i in ${@:-0 1 2 3 4 5}; do
     v=${VARIANTS[$i]}
-    timeout $((590 - SECONDS)) python -m experiments.bench_train epochs=1 $v \
+    timeout --foreground $((590 - SECONDS)) python -m experiments.bench_train epochs=1 $v \
       out=$OUT/train_$(name "$v").json 2>&1 | grep -v warp | tail -9
   done
 fi
