@@ -103,7 +103,7 @@ late_lookahead:
   compare_safe: null
 checkpoint_every: 8192
 keep_checkpoints: 3
-time_limit: 2400.0
+time_limit: 0.0
 video: true
 video_steps: 64
 distributed: false
