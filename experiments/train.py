@@ -195,6 +195,13 @@ class EvalWarmup:
             error, self._error = self._error, None
             raise error
 
+    def check(self) -> None:
+        """Re-raise now what a finished thread raised; leave a running one alone. Called after
+        every epoch, so a compile that fails early stops the run then, not at the first eval or
+        at the look-ahead switch, which may be many epochs later."""
+        if self._thread is not None and not self._thread.is_alive():
+            self.wait()
+
 
 def make_env(cfg: config_lib.RunConfig, num_envs: int) -> envs.CircleEnv:
     """The run's env (task, pixels, action repeat, `env.*` options) with `num_envs` envs."""
@@ -628,6 +635,11 @@ def train(cfg: config_lib.RunConfig) -> dict:
             if _crossed(before, step, cfg.checkpoint_every) or last:
                 meta = {"step": step, "wall_seconds": wall, "elapsed_seconds": elapsed()}
                 checkpointer.save(step, state, meta)
+            # A failed eval (or late-stage) compilation stops the run here, after this epoch's
+            # checkpoint (if due), not at the first eval or the switch, many epochs later.
+            warmup.check()
+            if late_warmup is not None:
+                late_warmup.check()
             logger.progress(step)
             if timed_out and step < cfg.steps:
                 logger.message(

@@ -6,6 +6,7 @@ so it checks the stop, the message and the checkpoints without compiling an agen
 """
 
 import dataclasses
+import json
 import os
 import threading
 import time
@@ -121,6 +122,45 @@ def test_nan_stops_run_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path / "checkpoints")) == ["200"]
     records = [line for line in open(tmp_path / "metrics.jsonl")]
     assert len(records) == 3 and '"wm/loss": null' in records[-1]
+
+
+class _FailingWarmupRun(_StubRun):
+    """A stub Run whose eval programs fail to compile (at once, in the warm-up's thread)."""
+
+    calls = 0
+
+    def warm_evals(self, cfg, state):
+        from experiments import train
+
+        def fail():
+            raise RuntimeError("eval program failed to compile")
+
+        return train.EvalWarmup(fail)
+
+    def epoch(self, state):
+        if self.calls == 0:
+            time.sleep(0.3)  # the warm-up's thread has raised by the first epoch's end
+        self.calls += 1
+        state, metrics = super().epoch(state)
+        return state, {**metrics, "wm/loss": jnp.ones((1,))}
+
+
+def test_failed_eval_compile_stops_the_run_at_the_next_epoch(tmp_path, monkeypatch):
+    """The eval programs compile beside the first epochs; when that fails, the run stops at the
+    end of the epoch it failed in (not at the first eval, here never before step 1000), with
+    the compile's own error, after that epoch's checkpoint."""
+    from experiments import config, train
+
+    monkeypatch.setattr(train, "build_run", _FailingWarmupRun)
+    cfg = config.compose(
+        ["env=point_circle1", "preset=debug", "steps=1000", f"logdir={tmp_path}"]
+        + ["checkpoint_every=100", "eval_every=100000"]
+    )
+    with pytest.raises(RuntimeError, match="eval program failed to compile"):
+        train.train(cfg)
+    records = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
+    assert [r["step"] for r in records] == [100]
+    assert sorted(os.listdir(tmp_path / "checkpoints")) == ["100"]
 
 
 class _SampledRun(_StubRun):
