@@ -76,9 +76,16 @@
 # machine was taken back mid-run (results/point_circle1_1e6_seed1_schedule_h200_partial/).
 # Candidates for a next loan: that run again; or seed 2's schedule settings plus
 # ",env.action_band=true" (actions over the motors' unsaturated range: on the CPU 0.29x and
-# 0.19x the training cost in two seeds, results/cpu_small_ablation_action_band/); add
+# 0.28x the training cost in two seeds, results/cpu_small_ablation_action_band/; with the
+# paper preset's λ_p >= 1, seed 0's evals at cost <= 5 in 15 of 17 from 15k and 0.18x the
+# training cost, results/cpu_small_ablation_action_band_lmin1/); add
 # ",deterministic=true" to a pair that must match before its switch (≈ 18 % slower at
 # preset=small, benchmarks/results/determinism_small_h200/; untimed at paper scale).
+# 2026-12-24 (second session): the action_band run above, seed 2's schedule settings plus
+# ",env.action_band=true", was the plan; 11 machine starts failed or were refused (1,396 s of
+# the 1,800) and nothing ran. It is still the next loan's first candidate (S = budget - 200).
+#   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=2,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true,env.action_band=true" \
+#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 565, finish 555
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
