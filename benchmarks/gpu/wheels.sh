@@ -39,4 +39,12 @@ for w in .whl/tfp_nightly-*.whl .whl/tensorflow_probability-*.whl; do
     zip -q -d "$w" "tensorflow_probability/python/$d/*" || true
   done
 done
+# mujoco-mjx's wheel is 7.1 MB, 6.3 of it mujoco/mjx/test_data (MJCF models and assets that only
+# its test helpers, _src/test_util.py and testspeed.py, open); dropped, the wheel is 0.7 MB
+# (2026-12-24: the tree had grown to 42 MiB, .whl/ was 21.2). Checked on this CPU: the suite
+# passes with that directory removed from the virtualenv.
+for w in .whl/mujoco_mjx-*.whl; do
+  [ -f "$w" ] || continue
+  zip -q -d "$w" 'mujoco/mjx/test_data/*' || true
+done
 du -sh .whl
