@@ -637,9 +637,21 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 checkpointer.save(step, state, meta)
             # A failed eval (or late-stage) compilation stops the run here, after this epoch's
             # checkpoint (if due), not at the first eval or the switch, many epochs later.
-            warmup.check()
-            if late_warmup is not None:
-                late_warmup.check()
+            for what, pending in (
+                ("eval programs'", warmup),
+                ("late look-ahead stage's", late_warmup),
+            ):
+                try:
+                    if pending is not None:
+                        pending.check()
+                except BaseException:
+                    saved = checkpointer.latest_step()
+                    logger.message(
+                        f"env step {step}: the {what} compilation (in a background thread) "
+                        f"failed; stopping. {cfg.logdir}/checkpoints keeps "
+                        + (f"env step {saved}" if saved is not None else "no checkpoint yet")
+                    )
+                    raise
             logger.progress(step)
             if timed_out and step < cfg.steps:
                 logger.message(

@@ -145,7 +145,7 @@ class _FailingWarmupRun(_StubRun):
         return state, {**metrics, "wm/loss": jnp.ones((1,))}
 
 
-def test_failed_eval_compile_stops_the_run_at_the_next_epoch(tmp_path, monkeypatch):
+def test_failed_eval_compile_stops_the_run_at_the_next_epoch(tmp_path, monkeypatch, capsys):
     """The eval programs compile beside the first epochs; when that fails, the run stops at the
     end of the epoch it failed in (not at the first eval, here never before step 1000), with
     the compile's own error, after that epoch's checkpoint."""
@@ -158,6 +158,7 @@ def test_failed_eval_compile_stops_the_run_at_the_next_epoch(tmp_path, monkeypat
     )
     with pytest.raises(RuntimeError, match="eval program failed to compile"):
         train.train(cfg)
+    assert "env step 100: the eval programs' compilation" in capsys.readouterr().err
     records = [json.loads(line) for line in open(tmp_path / "metrics.jsonl")]
     assert [r["step"] for r in records] == [100]
     assert sorted(os.listdir(tmp_path / "checkpoints")) == ["100"]
