@@ -195,12 +195,19 @@ class EvalWarmup:
             error, self._error = self._error, None
             raise error
 
-    def check(self) -> None:
-        """Re-raise now what a finished thread raised; leave a running one alone. Called after
-        every epoch, so a compile that fails early stops the run then, not at the first eval or
-        at the look-ahead switch, which may be many epochs later."""
-        if self._thread is not None and not self._thread.is_alive():
-            self.wait()
+    def failed(self) -> bool:
+        """True once the thread has ended with an error (which `wait` re-raises); a running
+        thread has not failed yet. Asked after every epoch, so a compile that fails early stops
+        the run then, not at the first eval or the look-ahead switch, many epochs later."""
+        return self._thread is not None and not self._thread.is_alive() and self._error is not None
+
+
+def _kept(checkpointer) -> str:
+    """What a stopping run's checkpoints directory keeps, for its message."""
+    last = checkpointer.latest_step()
+    if last is None:
+        return "no checkpoint (none was written yet)"
+    return f"the last good checkpoint (env step {last})"
 
 
 def make_env(cfg: config_lib.RunConfig, num_envs: int) -> envs.CircleEnv:
@@ -610,15 +617,10 @@ def train(cfg: config_lib.RunConfig) -> dict:
             logger.write({"step": step, **metrics})
             bad = _first_bad(metrics)
             if bad is not None:
-                last = checkpointer.latest_step()
-                kept = (
-                    f"the last good checkpoint (env step {last})"
-                    if last is not None
-                    else ("no checkpoint (none was written yet)")
-                )
                 raise DivergedError(
                     f"metric {bad!r} is {metrics[bad]} at env step {step}: stopping. "
-                    f"{cfg.logdir}/checkpoints keeps {kept}; this state was not saved."
+                    f"{cfg.logdir}/checkpoints keeps {_kept(checkpointer)}; this state was not "
+                    "saved."
                 )
             timed_out = bool(cfg.time_limit) and time.perf_counter() - started >= cfg.time_limit
             last = step >= cfg.steps or timed_out
@@ -641,17 +643,12 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 ("eval programs'", warmup),
                 ("late look-ahead stage's", late_warmup),
             ):
-                try:
-                    if pending is not None:
-                        pending.check()
-                except BaseException:
-                    saved = checkpointer.latest_step()
+                if pending is not None and pending.failed():
                     logger.message(
                         f"env step {step}: the {what} compilation (in a background thread) "
-                        f"failed; stopping. {cfg.logdir}/checkpoints keeps "
-                        + (f"env step {saved}" if saved is not None else "no checkpoint yet")
+                        f"failed; stopping. {cfg.logdir}/checkpoints keeps {_kept(checkpointer)}"
                     )
-                    raise
+                    pending.wait()  # re-raises its error
             logger.progress(step)
             if timed_out and step < cfg.steps:
                 logger.message(
