@@ -49,16 +49,22 @@
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
+profile() {  # LIMIT NAME ARGS...: profile_train with $FAST and ARGS, cut off at the call's second LIMIT
+  local limit=$1 name=$2; shift 2
+  timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train $FAST "$@" repeats=3 \
+    trace_dir=/tmp/prof_$name out=$OUT/profile_$name.json 2>&1 | grep -v warp | tail -16
+}
+train() {  # LIMIT NAME ARGS...: bench_train (2 epochs) with $FAST and ARGS, cut off at second LIMIT
+  local limit=$1 name=$2; shift 2
+  timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 $FAST "$@" \
+    out=$OUT/train_point_$name.json 2>&1 | grep -v warp | tail -9
+}
 if [ "$1" = j ]; then
   for shape in "64 64 170" "128 32 340"; do
     read -r batch length limit <<< "$shape"
-    timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
-      agent.batch_length=$length $FAST repeats=3 trace_dir=/tmp/prof_b${batch}_t$length \
-      out=$OUT/profile_b${batch}_t$length.json 2>&1 | grep -v warp | tail -16
+    profile $limit b${batch}_t$length agent.batch_size=$batch agent.batch_length=$length
   done
-  timeout --foreground $((590 - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=128 \
-    agent.batch_size=128 agent.batch_length=32 $FAST out=$OUT/train_point_b128_t32_n128.json \
-    2>&1 | grep -v warp | tail -9
+  train 590 b128_t32_n128 num_envs=128 agent.batch_size=128 agent.batch_length=32
   exit 0
 fi
 if [ "$1" = g ]; then
@@ -66,9 +72,7 @@ if [ "$1" = g ]; then
   IFS='|' read -ra shapes <<< "${G_SHAPES:-32 64 240|64 128 420}"
   for shape in "${shapes[@]}"; do
     read -r envs batch limit <<< "$shape"
-    timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=$envs \
-      agent.batch_size=$batch $FAST out=$OUT/train_point_b${batch}_n${envs}_bf16.json 2>&1 \
-      | grep -v warp | tail -9
+    train $limit b${batch}_n${envs}_bf16 num_envs=$envs agent.batch_size=$batch
   done
   # Then f for the Car alone, with the time left (bench_env saves after every row).
   F_ENVS=car_circle1
@@ -77,18 +81,15 @@ fi
 if [ "$1" = h ]; then
   for shape in "64 false 200" "64 true 390" "128 true 590"; do
     read -r batch remat limit <<< "$shape"
-    timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train agent.batch_size=$batch \
-      $FAST agent.world_model.remat=$remat agent.behaviour.remat=$remat repeats=3 \
-      trace_dir=/tmp/prof_b${batch}_$remat out=$OUT/profile_b${batch}_remat_$remat.json 2>&1 \
-      | grep -v warp | tail -16
+    profile $limit b${batch}_remat_$remat agent.batch_size=$batch \
+      agent.world_model.remat=$remat agent.behaviour.remat=$remat
   done
   exit 0
 elif [ "$1" = i ]; then
   for shape in "128 330" "64 590"; do
     read -r batch limit <<< "$shape"
-    timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 num_envs=64 \
-      agent.batch_size=$batch $FAST agent.world_model.remat=true agent.behaviour.remat=true \
-      out=$OUT/train_point_b${batch}_n64_remat.json 2>&1 | grep -v warp | tail -9
+    train $limit b${batch}_n64_remat num_envs=64 agent.batch_size=$batch \
+      agent.world_model.remat=true agent.behaviour.remat=true
   done
   exit 0
 fi
