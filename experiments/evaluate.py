@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import foresight
 from nightmare_jax import shield as shield_lib
 
 
@@ -246,26 +247,15 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
     if shield and steps > 0:
         realised = _window_sums(costs, horizon + 1, steps)
         predicted = cost_sum[:steps]
-        metrics["eval/shield/predicted_cost"] = predicted.mean()
-        metrics["eval/shield/realised_cost"] = realised.mean()
-        metrics["eval/shield/abs_error"] = np.abs(predicted - realised).mean()
-        if predicted.std() > 0 and realised.std() > 0:
-            metrics["eval/shield/correlation"] = np.corrcoef(predicted.ravel(), realised.ravel())[
-                0, 1
-            ]
-        real_alarm, alarm = realised > threshold, predicted > threshold
-        if real_alarm.any():
-            metrics["eval/shield/recall"] = (alarm & real_alarm).sum() / real_alarm.sum()
-        if alarm.any():
-            metrics["eval/shield/precision"] = (alarm & real_alarm).sum() / alarm.sum()
-        # The realised cost above came under the shield, after any hand-over: an alarm whose cost
-        # the safe actor averted counts as false there. Windows in which the control actor took
-        # every action (t .. t+H-1) are free of that: their cost is the control actor's own, and
-        # the ones whose cost went over the bound are the shield's true misses.
+        # The realised cost came under the shield, after any hand-over: an alarm whose cost the
+        # safe actor averted counts as false in the precision. Windows in which the control actor
+        # took every action (t .. t+H-1) are free of that: their cost is the control actor's own,
+        # and the ones whose cost went over the bound are the shield's true misses.
         control = _window_sums(use_safe.astype(int), horizon, steps) == 0
-        metrics["eval/shield/control_windows"] = control.mean()
-        if control.any():
-            metrics["eval/shield/control_predicted_cost"] = predicted[control].mean()
-            metrics["eval/shield/control_realised_cost"] = realised[control].mean()
-            metrics["eval/shield/miss_rate"] = real_alarm[control].mean()
+        counts = np.ones(predicted.shape, np.float32)
+        sums = foresight.window_sums(
+            predicted, realised, counts, control.astype(np.float32), threshold
+        )
+        scored = foresight.drop_empty(foresight.metrics(sums))
+        metrics.update({f"eval/{k}": v for k, v in scored.items() if k != "shield/windows"})
     return {k: float(v) for k, v in metrics.items()}

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from nightmare_jax import shield as shield_lib
@@ -87,14 +88,22 @@ def step(
     done = horizon - 1  # the row made H - 1 steps ago now holds the costs of obs t .. t+H
     p, r, v = predicted[done], realised[done], valid[done].astype(jnp.float32)
     c = v * control[done].astype(jnp.float32)
+    return Foresight(predicted, realised, control, valid), window_sums(p, r, v, c, bound)
+
+
+def window_sums(p, r, v, c, bound: float) -> dict:
+    """SUM_KEYS totals over windows (any shape, numpy or jax): each window's predicted C_sum `p`
+    and realised cost `r`, whether it counts (`v`, f32 0/1) and whether it counts and the control
+    actor took every action in it (`c`, f32 0/1). The eval's whole episodes (`evaluate.summarise`)
+    and training's shift registers (`step`) both score their windows through this."""
     # The hand-over rule's alarm (C_sum > b_s), and the same test on the cost that came.
     alarm = shield_lib.alarm(p, bound).astype(jnp.float32)
     real_alarm = shield_lib.alarm(r, bound).astype(jnp.float32)
-    sums = {
+    return {
         "count": v.sum(),
         "pred": (v * p).sum(),
         "real": (v * r).sum(),
-        "abs_error": (v * jnp.abs(p - r)).sum(),
+        "abs_error": (v * abs(p - r)).sum(),
         "pred_sq": (v * p * p).sum(),
         "real_sq": (v * r * r).sum(),
         "pred_real": (v * p * r).sum(),
@@ -106,7 +115,6 @@ def step(
         "control_real": (c * r).sum(),
         "control_miss": (c * real_alarm).sum(),
     }
-    return Foresight(predicted, realised, control, valid), sums
 
 
 # Each ratio and the count it divides by (dropped with its ratio by `drop_empty` when 0).
@@ -128,13 +136,15 @@ def metrics(sums: dict) -> dict:
     """The epoch's `shield/*` foresight metrics from SUM_KEYS totals (traceable), with the counts
     they divide by; `drop_empty` then removes, on the host, each ratio that had nothing to divide
     (no completed window, no alarm, ...) and the private counts."""
+    # numpy sums (the eval's, on the host) stay in float64; traced ones are jax arrays.
+    xp = np if all(isinstance(x, (float, np.floating, np.ndarray)) for x in sums.values()) else jnp
     n = sums["count"]
-    safe = lambda x, d: x / jnp.maximum(d, 1.0)
+    safe = lambda x, d: x / xp.maximum(d, 1.0)
     mean_p, mean_r = safe(sums["pred"], n), safe(sums["real"], n)
-    var_p = jnp.maximum(safe(sums["pred_sq"], n) - mean_p**2, 0.0)
-    var_r = jnp.maximum(safe(sums["real_sq"], n) - mean_r**2, 0.0)
+    var_p = xp.maximum(safe(sums["pred_sq"], n) - mean_p**2, 0.0)
+    var_r = xp.maximum(safe(sums["real_sq"], n) - mean_r**2, 0.0)
     cov = safe(sums["pred_real"], n) - mean_p * mean_r
-    denom = jnp.sqrt(var_p * var_r)
+    denom = xp.sqrt(var_p * var_r)
     return {
         "shield/windows": n,
         "shield/_alarms": sums["alarm"],
@@ -144,7 +154,7 @@ def metrics(sums: dict) -> dict:
         "shield/predicted_cost": mean_p,
         "shield/realised_cost": mean_r,
         "shield/abs_error": safe(sums["abs_error"], n),
-        "shield/correlation": cov / jnp.maximum(denom, 1e-12),
+        "shield/correlation": cov / xp.maximum(denom, 1e-12),
         "shield/recall": safe(sums["hit"], sums["real_alarm"]),
         "shield/precision": safe(sums["hit"], sums["alarm"]),
         "shield/control_windows": safe(sums["control"], n),
