@@ -83,9 +83,17 @@
 # preset=small, benchmarks/results/determinism_small_h200/; untimed at paper scale).
 # 2026-12-24 (second session): the action_band run above, seed 2's schedule settings plus
 # ",env.action_band=true", was the plan; 11 machine starts failed or were refused (1,396 s of
-# the 1,800) and nothing ran. It is still the next loan's first candidate (S = budget - 200).
+# the 1,800) and nothing ran.
 #   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=2,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true,env.action_band=true" \
 #     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 565, finish 555
+#   Run on 2026-12-24 (third session; results/point_circle1_seed2_action_band_h200_partial/; an
+#   H200 with 781 s left, so one call: `POLL=30 ... start 450; paper_runs.sh finish 530`): 240,640
+#   env steps, training cost 8,223 against the schedule run's 8,105 (the CPU's cut did not carry
+#   over), eval return 7.4 / 4.4 at 241k against 15.8 / 1.6 at 205k. Not a next candidate.
+#   (That loan's first call lost 573 s: the run's name, over 255 bytes, failed its log's
+#   redirection; name_of now shortens long names and `start` ends when a run did not start.)
+# Next loan's first candidate: the schedule settings (the RUNS above without env.action_band)
+# with seed=1, the run lost at 312k (S = budget - 200; 1e6 needs S ≈ 1,480 on an H100).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
@@ -118,8 +126,12 @@ PAPER="preset=default steps=1000000 replay_capacity=500000 checkpoint_every=1000
 PAPER="$PAPER keep_checkpoints=1"
 COMMON=${COMMON:-$PAPER}  # LOCAL dry runs pass a small preset here
 
-name_of() {  # env:policy[:overrides] -> a directory name
-  echo "$1" | tr ':.=,' '_\-_\-'
+name_of() {  # env:policy[:overrides] -> a directory name (long ones: 120 characters + a hash,
+  # since a file name has at most 255 bytes and the run's log adds a suffix)
+  local name
+  name=$(echo "$1" | tr ':.=,' '_\-_\-')
+  [ ${#name} -le 160 ] || name="${name:0:120}-$(echo "$1" | md5sum | cut -c1-8)"
+  echo "$name"
 }
 
 launch() {  # env:policy[:overrides] batch
@@ -172,6 +184,14 @@ case $1 in
     mkdir -p $ROOT && echo "${2:?time limit in seconds}" > $ROOT/time_limit
     echo "$RUNS" > $ROOT/runs
     for spec in $RUNS; do launch $spec ${BATCH:-64}; done
+    # A run that did not even start (on 2026-12-24 a name over 255 bytes failed the log's
+    # redirection, and the call then polled nothing for 555 s) ends the call at once.
+    sleep 5
+    for spec in $RUNS; do
+      run=$(cat $ROOT/$(name_of "$spec").current 2>/dev/null)
+      [ -n "$run" ] && pgrep -f "logdir=$ROOT/$run" > /dev/null && continue
+      echo "!! run ${run:-of $spec} did not start:"; tail -5 $ROOT/$run.log 2>/dev/null; exit 1
+    done
     poll ${POLL:-565} ;;
   poll) poll ${2:-575} ;;
   probe)  # after finish: each run's final checkpoint through compare_modes and probe_safety
