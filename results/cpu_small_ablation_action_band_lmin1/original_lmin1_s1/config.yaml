@@ -1,7 +1,7 @@
 env:
   name: point_circle1
   ls_iterations: 8
-  action_band: true
+  action_band: false
 agent:
   image_size: 32
   action_size: 2
@@ -75,7 +75,7 @@ agent:
     compare_safe: false
 steps: 55296
 seed: 1
-logdir: /work/main/runs/cpu_band/lmin1_band_s1
+logdir: /work/main/runs/cpu_band/lmin1_orig_s1
 resume: true
 force: false
 policy: shield
@@ -103,7 +103,7 @@ late_lookahead:
   compare_safe: null
 checkpoint_every: 8192
 keep_checkpoints: 3
-time_limit: 2640.0
+time_limit: 0.0
 video: true
 video_steps: 64
 distributed: false
