@@ -84,7 +84,9 @@ class CircleEnv:
         # The MJX model alone gets the cap; mj_model keeps the original's options.
         original = self.mj_model.opt.ls_iterations
         self.mj_model.opt.ls_iterations = ls_iterations
-        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        # On this process's first device: mjx's default, jax.devices()[0], is process 0's in a
+        # multi-process run, which the other processes cannot compute with.
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax", device=jax.local_devices()[0])
         self.mj_model.opt.ls_iterations = original
         self.action_size = int(self.mj_model.nu)
         # action_band: an action in [-1, 1] spans only the motors' unsaturated range (ctrl =

@@ -98,6 +98,10 @@ def main(node: DictConfig) -> None:
         )
     import jax  # after the config checks: starting the backend takes a moment
 
+    if cfg.distributed:  # before anything below starts the backend
+        from nightmare_jax import parallel
+
+        parallel.start_distributed()
     # The preset chosen now; a saved run's was checked (or forced) when it started.
     preset = None if saved else HydraConfig.get().runtime.choices.get("preset")
     backend = jax.default_backend()

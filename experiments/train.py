@@ -202,6 +202,18 @@ class EvalWarmup:
         return self._thread is not None and not self._thread.is_alive() and self._error is not None
 
 
+def _any_process(flag: bool) -> bool:
+    """Whether `flag` holds on any process, the same answer on every one. A multi-process run's
+    processes must stop at the same epoch (a time limit, a failed compile), or the ones that go
+    on wait in the next epoch's collective until JAX's coordination service ends them. Every
+    process must ask the same questions in the same order; one process asks nobody."""
+    if jax.process_count() == 1:
+        return flag
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.asarray(flag))))
+
+
 def _kept(checkpointer) -> str:
     """What a stopping run's checkpoints directory keeps, for its message."""
     last = checkpointer.latest_step()
@@ -488,8 +500,8 @@ def check_deterministic(cfg: config_lib.RunConfig, backend: str | None = None) -
 
 def train(cfg: config_lib.RunConfig) -> dict:
     """Train (or resume) the run `cfg` describes; returns the summary also saved as summary.json."""
-    if cfg.distributed:
-        jax.distributed.initialize()
+    if cfg.distributed:  # (python -m experiments.run has started it already)
+        parallel.start_distributed()
     check_deterministic(cfg)
     cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
     chief = jax.process_index() == 0
@@ -622,7 +634,9 @@ def train(cfg: config_lib.RunConfig) -> dict:
                     f"{cfg.logdir}/checkpoints keeps {_kept(checkpointer)}; this state was not "
                     "saved."
                 )
-            timed_out = bool(cfg.time_limit) and time.perf_counter() - started >= cfg.time_limit
+            timed_out = _any_process(
+                bool(cfg.time_limit) and time.perf_counter() - started >= cfg.time_limit
+            )
             last = step >= cfg.steps or timed_out
             if _crossed(before, step, cfg.eval_every) or last:
                 eval_start = time.perf_counter()
@@ -639,16 +653,22 @@ def train(cfg: config_lib.RunConfig) -> dict:
                 checkpointer.save(step, state, meta)
             # A failed eval (or late-stage) compilation stops the run here, after this epoch's
             # checkpoint (if due), not at the first eval or the switch, many epochs later.
+            # In a multi-process run, all stop when one process's compile failed.
             for what, pending in (
                 ("eval programs'", warmup),
                 ("late look-ahead stage's", late_warmup),
             ):
-                if pending is not None and pending.failed():
+                failed = pending is not None and pending.failed()
+                if _any_process(failed):
+                    where = "" if failed else " on another process"
                     logger.message(
                         f"env step {step}: the {what} compilation (in a background thread) "
-                        f"failed; stopping. {cfg.logdir}/checkpoints keeps {_kept(checkpointer)}"
+                        f"failed{where}; stopping. {cfg.logdir}/checkpoints keeps "
+                        f"{_kept(checkpointer)}"
                     )
-                    pending.wait()  # re-raises its error
+                    if failed:
+                        pending.wait()  # re-raises its error
+                    raise RuntimeError(f"the {what} compilation failed on another process")
             logger.progress(step)
             if timed_out and step < cfg.steps:
                 logger.message(

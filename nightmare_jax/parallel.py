@@ -10,6 +10,7 @@ through pmap and rebuilds the empty ones on both sides (they hold no numbers, on
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -96,3 +97,26 @@ def pmap(fn: Callable, axis_name: str, donate_argnums: int | tuple[int, ...] = (
 
     call.precompile = precompile
     return call
+
+
+def start_distributed(environ: dict | None = None) -> None:
+    """`jax.distributed.initialize()` for a multi-process run (`distributed=true`), once, and
+    before anything starts JAX's backend (it refuses to run after).
+
+    JAX reads the coordinator from `JAX_COORDINATOR_ADDRESS` but not the process count and id,
+    which it only finds by itself on clusters it knows (SLURM, Cloud TPU, ...); they are taken
+    here from `JAX_NUM_PROCESSES` and `JAX_PROCESS_ID` where set. CPU processes exchange their
+    collectives through gloo (JAX's CPU backend has none across processes without it); the
+    setting does not touch GPU or TPU backends."""
+    if getattr(jax.distributed, "is_initialized", lambda: False)():
+        return
+    environ = os.environ if environ is None else environ
+    kwargs = {}
+    for key, name in (("num_processes", "JAX_NUM_PROCESSES"), ("process_id", "JAX_PROCESS_ID")):
+        if environ.get(name, "") != "":
+            try:
+                kwargs[key] = int(environ[name])
+            except ValueError:
+                raise ValueError(f"{name}={environ[name]!r} is not an integer") from None
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(**kwargs)
