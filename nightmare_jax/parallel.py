@@ -118,5 +118,8 @@ def start_distributed(environ: dict | None = None) -> None:
                 kwargs[key] = int(environ[name])
             except ValueError:
                 raise ValueError(f"{name}={environ[name]!r} is not an integer") from None
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    try:
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    except (AttributeError, KeyError):  # a JAX without the option: GPU/TPU runs need none
+        pass
     jax.distributed.initialize(**kwargs)
