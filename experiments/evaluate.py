@@ -252,10 +252,8 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         # took every action (t .. t+H-1) are free of that: their cost is the control actor's own,
         # and the ones whose cost went over the bound are the shield's true misses.
         control = _window_sums(use_safe.astype(int), horizon, steps) == 0
-        counts = np.ones(predicted.shape, np.float32)
-        sums = foresight.window_sums(
-            predicted, realised, counts, control.astype(np.float32), threshold
-        )
+        counts = np.ones(predicted.shape)  # float64 weights: numpy sums in float64 on the host
+        sums = foresight.window_sums(predicted, realised, counts, control.astype(float), threshold)
         scored = foresight.drop_empty(foresight.metrics(sums))
         metrics.update({f"eval/{k}": v for k, v in scored.items() if k != "shield/windows"})
     return {k: float(v) for k, v in metrics.items()}

@@ -136,7 +136,7 @@ def metrics(sums: dict) -> dict:
     """The epoch's `shield/*` foresight metrics from SUM_KEYS totals (traceable), with the counts
     they divide by; `drop_empty` then removes, on the host, each ratio that had nothing to divide
     (no completed window, no alarm, ...) and the private counts."""
-    # numpy sums (the eval's, on the host) stay in float64; traced ones are jax arrays.
+    # numpy sums (the eval's, on the host) stay numpy, off the device; traced ones are jax.
     xp = np if all(isinstance(x, (float, np.floating, np.ndarray)) for x in sums.values()) else jnp
     n = sums["count"]
     safe = lambda x, d: x / xp.maximum(d, 1.0)

@@ -101,7 +101,11 @@ def main(node: DictConfig) -> None:
     if cfg.distributed:  # before anything below starts the backend
         from nightmare_jax import parallel
 
-        parallel.start_distributed()
+        try:
+            parallel.start_distributed()
+        except ValueError as err:  # e.g. JAX_NUM_PROCESSES=two
+            print(f"distributed=true: {err}", file=sys.stderr)
+            sys.exit(2)
     # The preset chosen now; a saved run's was checked (or forced) when it started.
     preset = None if saved else HydraConfig.get().runtime.choices.get("preset")
     backend = jax.default_backend()
