@@ -99,6 +99,7 @@ def run(own: dict, overrides: list[str]) -> dict:
         backend=jax.default_backend(),
         jax=jax.__version__,
         overrides=overrides,
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
         batch=[agent.config.batch_length, agent.config.batch_size],
         memory_only=memory_only,
     )

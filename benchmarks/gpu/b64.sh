@@ -46,6 +46,12 @@
 #      lockstep agent steps per env step) with the time left, train_point_b128_t32_n128.json.
 #      (The CPU analogue of 128 × 32, 32 × 8 against 16 × 16, cost 2.1× and 3.0× the training
 #      cost in two seeds: results/cpu_small_ablation_length/.)
+#   k: XLA's GPU flags on the two updates (updates are ≈ 90 % of an epoch; the ≤ 20-min target
+#      needs ≈ 20 % off them on an H100): profile_train (no trace) at the preset with joint
+#      imagination and scan_unroll=2 under each of: no extra flag; --xla_gpu_enable_triton_gemm=false
+#      (cuBLAS for every matmul); --xla_gpu_enable_latency_hiding_scheduler=true;
+#      --xla_gpu_enable_command_buffer= (no command buffers). JSON
+#      profile_b64_xla_{base,notriton,lhs,nocmdbuf}.json (each records its XLA_FLAGS).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
@@ -59,6 +65,16 @@ train() {  # LIMIT NAME ARGS...: bench_train (2 epochs) with $FAST and ARGS, cut
   timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 $FAST "$@" \
     out=$OUT/train_point_$name.json 2>&1 | grep -v warp | tail -9
 }
+if [ "$1" = k ]; then
+  base_flags=${XLA_FLAGS:-}
+  for variant in "base 140 " "notriton 280 --xla_gpu_enable_triton_gemm=false" \
+    "lhs 420 --xla_gpu_enable_latency_hiding_scheduler=true" \
+    "nocmdbuf 590 --xla_gpu_enable_command_buffer="; do
+    read -r name limit flag <<< "$variant"
+    XLA_FLAGS="$base_flags $flag" profile $limit b64_xla_$name trace=false
+  done
+  exit 0
+fi
 if [ "$1" = j ]; then
   for shape in "64 64 170" "128 32 340"; do
     read -r batch length limit <<< "$shape"
