@@ -63,6 +63,7 @@ IMPLEMENTATION_KEYS = (
     "agent.behaviour.joint_imagination",
     "agent.world_model.remat",
     "agent.behaviour.remat",
+    "agent.behaviour.unroll",
     "deterministic",
 )
 # Keys that change only what the evaluation measures (the eval shield), not the training numbers.

@@ -46,7 +46,7 @@ class Agent:
                 config.world_model.bins,
                 dtype,
                 axis_name,
-                config.scan_unroll,
+                config.behaviour.unroll or config.scan_unroll,
             ),
             "discriminator": disc_lib.Discriminator(config.discriminator, dtype),
         }

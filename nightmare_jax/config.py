@@ -129,6 +129,10 @@ class BehaviourConfig:
     # same numbers, one more forward pass of the rollout per update, and about 40 % of the
     # behaviour update's scratch memory (default preset, batch 64: 15.9 → 6.3 GiB on the CPU).
     remat: bool = False
+    # lax.scan unroll of the imagination alone (0: agent.scan_unroll, which the RSSM and look-ahead
+    # scans use too): the same numbers, for GPU speed. The imagination has H = 15 steps, where a
+    # full unroll compiles in reasonable time; the RSSM's 64-step scan would not.
+    unroll: int = 0
     # Fraction of the safe actor's imagination starts taken from states the control actor leads
     # to: those starts are replaced by the latent at a uniformly drawn step 1..H of a control-actor
     # rollout from them (no gradient through it). 0 (default, the paper): replay states only.
@@ -154,6 +158,7 @@ class BehaviourConfig:
             raise ValueError(f"{name}.return_lambda must be in [0, 1], got {self.return_lambda!r}")
         _non_negative(name, entropy=self.entropy, imitation_scale=self.imitation_scale)
         _non_negative(name, replay_critic=self.replay_critic, safe_reward=self.safe_reward)
+        _non_negative(name, unroll=self.unroll)
         _choice(name, "replay_critics", self.replay_critics, REPLAY_CRITIC_CHOICES)
         if not 0 <= self.safe_control_starts <= 1:
             raise ValueError(

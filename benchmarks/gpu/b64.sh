@@ -52,6 +52,11 @@
 #      (cuBLAS for every matmul); --xla_gpu_enable_latency_hiding_scheduler=true;
 #      --xla_gpu_enable_command_buffer= (no command buffers). JSON
 #      profile_b64_xla_{base,notriton,lhs,nocmdbuf}.json (each records its XLA_FLAGS).
+#   l: the imagination's own unroll (agent.behaviour.unroll; the same numbers, tested): profile_train
+#      (no trace) at the preset with joint imagination and scan_unroll=2 (which sped the
+#      world-model update 4.3 ms but slowed the behaviour update 1.0 ms, H200), then with
+#      agent.behaviour.unroll=1 and =15 (the H = 15 imagination fully unrolled). JSON
+#      profile_b64_unroll_{base,beh1,beh15}.json.
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
@@ -72,6 +77,13 @@ if [ "$1" = k ]; then
     "nocmdbuf 590 --xla_gpu_enable_command_buffer="; do
     read -r name limit flag <<< "$variant"
     XLA_FLAGS="$base_flags $flag" profile $limit b64_xla_$name trace=false
+  done
+  exit 0
+fi
+if [ "$1" = l ]; then
+  for variant in "base 170 " "beh1 340 agent.behaviour.unroll=1" "beh15 590 agent.behaviour.unroll=15"; do
+    read -r name limit extra <<< "$variant"
+    profile $limit b64_unroll_$name trace=false $extra
   done
   exit 0
 fi
