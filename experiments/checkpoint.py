@@ -4,7 +4,9 @@ The state is copied to host numpy first (with its leading device axis), so a che
 depend on the device layout it came from and restores bit for bit. PRNG key arrays are stored as
 their raw key data and re-wrapped on restore. Saving is synchronous: the caller checks an epoch's
 metrics for NaN before saving, and a half-written checkpoint never replaces a good one (orbax
-writes to a temporary directory and renames it when complete).
+writes to a temporary directory and renames it when complete). In a multi-process run each
+process's rows go into one global array per leaf (`_global`), so every process writes and
+restores its own envs, replay and keys.
 """
 
 from __future__ import annotations
@@ -30,6 +32,38 @@ def to_host(tree):
     tree = jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
     host = jax.tree.map(np.asarray, jax.device_get(tree))
     return jax.tree.map(lambda x: np.zeros((1,), x.dtype) if x.size == 0 else x, host)
+
+
+def _global(tree):
+    """In a multi-process run, each leaf of a `to_host` tree (this process's [local devices, ...]
+    numpy) as one jax.Array over every process's devices, split on that leading axis: orbax
+    writes a numpy leaf from process 0 alone, so every process would restore process 0's envs,
+    replay and keys. Leaves without the device axis (the placeholders of empty arrays, the same
+    on every process) stay numpy. One process: the tree as it is."""
+    if jax.process_count() == 1:
+        return tree
+    local = jax.local_device_count()
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("devices",))
+    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
+
+    def put(x):
+        if np.ndim(x) == 0 or np.shape(x)[0] != local:
+            return x
+        return jax.make_array_from_process_local_data(split, np.asarray(x))
+
+    return jax.tree.map(put, tree)
+
+
+def _local(tree):
+    """`_global`'s inverse: this process's rows of each global leaf, as numpy."""
+
+    def take(x):
+        if not isinstance(x, jax.Array) or x.is_fully_addressable:
+            return np.asarray(x)
+        shards = sorted(x.addressable_shards, key=lambda s: s.index[0].start or 0)
+        return np.concatenate([np.asarray(s.data) for s in shards], axis=0)
+
+    return jax.tree.map(take, tree)
 
 
 class StateMismatch(ValueError):
@@ -91,7 +125,7 @@ class Checkpointer:
     def save(self, step: int, state, meta: dict) -> None:
         """Write `state` (any pytree) and `meta` (JSON-able) at `step`, and wait until on disk."""
         args = ocp.args.Composite(
-            state=ocp.args.StandardSave(to_host(state)), meta=ocp.args.JsonSave(meta)
+            state=ocp.args.StandardSave(_global(to_host(state))), meta=ocp.args.JsonSave(meta)
         )
         self.manager.save(step, args=args, force=True)
         self.manager.wait_until_finished()
@@ -128,7 +162,9 @@ class Checkpointer:
                 for f in dataclasses.fields(host_template)
                 if f.name not in drop
             }
-        args = ocp.args.Composite(state=ocp.args.StandardRestore(item), meta=ocp.args.JsonRestore())
+        args = ocp.args.Composite(
+            state=ocp.args.StandardRestore(_global(item)), meta=ocp.args.JsonRestore()
+        )
         try:
             restored = self.manager.restore(step, args=args)
         except ValueError as err:
@@ -138,8 +174,9 @@ class Checkpointer:
             raise self._unreadable(step, message) from None  # e.g. tensorstore's DATA_LOSS
         except OSError as err:  # e.g. a file of the checkpoint missing
             raise self._unreadable(step, str(err)) from None
-        _check_shapes(restored.state, item)
-        host = dataclasses.replace(host_template, **restored.state) if drop else restored.state
+        state = _local(restored.state)
+        _check_shapes(state, item)
+        host = dataclasses.replace(host_template, **state) if drop else state
         return like(host, template), dict(restored.meta)
 
     def _unreadable(self, step: int, message: str) -> CheckpointUnreadable:

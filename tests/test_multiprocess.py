@@ -38,6 +38,26 @@ print("ANY", _any_process(jax.process_index() == 1), _any_process(False))
 """
 
 
+# One process: a checkpoint of a state whose values differ per process, restored.
+CHECKPOINT = """
+import sys
+from nightmare_jax import parallel
+parallel.start_distributed()
+import jax, numpy as np
+from experiments import checkpoint as checkpoint_lib
+me = jax.process_index()
+dev = jax.local_devices()[0]
+state = {"envs": jax.device_put(np.full((1, 3), 10.0 + me, np.float32), dev),
+         "empty": jax.device_put(np.zeros((1, 0), np.float32), dev)}
+ckpt = checkpoint_lib.Checkpointer(sys.argv[1], 2)
+ckpt.save(7, state, {"step": 7})
+template = jax.tree.map(lambda x: jax.device_put(np.zeros(x.shape, x.dtype), dev), state)
+restored, meta = ckpt.restore(7, template)
+ckpt.close()
+print("RESTORED", me, restored["envs"].tolist(), restored["empty"].shape, meta["step"])
+"""
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -90,6 +110,17 @@ def test_two_processes_reset_their_envs_and_meet_in_a_collective(tmp_path):
         assert "ANY True False" in result.stdout, result.stdout[-3000:]
 
 
+def test_each_process_restores_its_own_part_of_a_checkpoint(tmp_path):
+    """orbax writes a numpy leaf from process 0 alone: before checkpoint._global, process 1
+    resumed with process 0's envs, replay and keys (and a resumed run drifted from a straight
+    one)."""
+    results = _processes(["-c", CHECKPOINT, str(tmp_path / "checkpoints")], 300, tmp_path)
+    for i, result in enumerate(results):
+        assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
+        want = f"RESTORED {i} [[{10.0 + i}, {10.0 + i}, {10.0 + i}]] (1, 0) 7"
+        assert want in result.stdout, result.stdout[-3000:]
+
+
 def test_start_distributed_names_a_bad_process_count():
     from nightmare_jax import parallel
 
@@ -97,18 +128,28 @@ def test_start_distributed_names_a_bad_process_count():
         parallel.start_distributed({"JAX_NUM_PROCESSES": "two"})
 
 
+def _records(logdir):
+    with open(logdir / "metrics.jsonl") as f:
+        return [
+            {k: v for k, v in json.loads(line).items() if not k.startswith("perf/")} for line in f
+        ]
+
+
 @pytest.mark.slow
 def test_a_distributed_run_trains_and_resumes_over_two_processes(tmp_path):
-    logdir = tmp_path / "run"
+    """512 env steps, resumed to 1024, equal in every logged figure to 1024 in one go."""
     args = ["-m", "experiments.run", "env=point_circle1", "preset=debug", "distributed=true"]
-    args += ["eval_every=512", "checkpoint_every=512", f"logdir={logdir}"]
-    for steps in (512, 1024):  # the second resumes the first's checkpoint
-        results = _processes([*args, f"steps={steps}"], 900, tmp_path)
+    args += ["eval_every=512", "checkpoint_every=512"]
+    resumed, straight = tmp_path / "resumed", tmp_path / "straight"
+    for steps, logdir in ((512, resumed), (1024, resumed), (1024, straight)):
+        results = _processes([*args, f"steps={steps}", f"logdir={logdir}"], 900, tmp_path)
         for i, result in enumerate(results):
             assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
         summary = json.loads((logdir / "summary.json").read_text())
         assert summary["env_steps"] == steps and summary["device"] == "2x cpu"
-    assert f"resuming {logdir} at env step 512" in results[0].stdout
-    assert {"512", "1024"} <= set(os.listdir(logdir / "checkpoints"))
-    steps = [json.loads(line)["step"] for line in open(logdir / "metrics.jsonl")]
-    assert steps == sorted(steps) and steps[-1] == 1024
+        if logdir == resumed and steps == 1024:
+            assert f"resuming {logdir} at env step 512" in results[0].stdout
+    assert {"512", "1024"} <= set(os.listdir(resumed / "checkpoints"))
+    got, want = _records(resumed), _records(straight)
+    assert [r["step"] for r in got] == [r["step"] for r in want] and got[-1]["step"] == 1024
+    assert got == want
