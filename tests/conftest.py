@@ -90,23 +90,38 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-def _run_python(
-    args: list[str], timeout: float, devices: int | None = None, env: dict | None = None
-) -> subprocess.CompletedProcess:
-    """`python ARGS...` in the repo root, its output captured, with the suite's XLA_FLAGS (so as
-    many fake CPU devices as the tests have); `devices` sets another count; `env` adds variables."""
+def _python_env(devices: int | None, env: dict | None) -> dict:
+    """The environment of a test subprocess: the suite's XLA_FLAGS (so as many fake CPU devices
+    as the tests have); `devices` sets another count; `env` adds variables."""
     extra = dict(env or {})
     if devices is not None:
         count = r"\s*--xla_force_host_platform_device_count=\d+"
         flags = re.sub(count, "", os.environ["XLA_FLAGS"])
         extra["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}"
+    return {**os.environ, **extra}
+
+
+def _run_python(
+    args: list[str], timeout: float, devices: int | None = None, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    """`python ARGS...` in the repo root, its output captured, in `_python_env(devices, env)`."""
     return subprocess.run(
         [sys.executable, *args],
         cwd=ROOT,
-        env={**os.environ, **extra},
+        env=_python_env(devices, env),
         capture_output=True,
         text=True,
         timeout=timeout,
+    )
+
+
+def _start_python(
+    args: list[str], devices: int | None = None, env: dict | None = None, **popen
+) -> subprocess.Popen:
+    """`python ARGS...` started in the repo root and not waited for, in `_python_env(devices,
+    env)`; `popen`: subprocess.Popen's keywords (where its output goes)."""
+    return subprocess.Popen(
+        [sys.executable, *args], cwd=ROOT, env=_python_env(devices, env), **popen
     )
 
 
@@ -120,3 +135,9 @@ def jax_cache_dir() -> str:
 def run_python():
     """The tests' one way to run a subprocess: `run_python(args, timeout, devices=, env=)`."""
     return _run_python
+
+
+@pytest.fixture(scope="session")
+def start_python():
+    """Subprocesses that run side by side: `start_python(args, devices=, env=, **popen)`."""
+    return _start_python

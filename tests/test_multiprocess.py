@@ -9,14 +9,10 @@ and resumes a whole `python -m experiments.run distributed=true` run over the tw
 
 import json
 import os
-import re
 import socket
 import subprocess
-import sys
 
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # One process: the env on its own device, a pmapped reset over both processes' devices, a psum.
 RESET = """
@@ -64,22 +60,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _processes(args: list[str], timeout: float, tmp_path) -> list[subprocess.CompletedProcess]:
+def _processes(start_python, args, timeout: float, tmp_path) -> list[subprocess.CompletedProcess]:
     """`python ARGS...` as processes 0 and 1 of one distributed run (one fake device each),
     started together; their outputs once both have ended."""
-    flags = re.sub(r"\s*--xla_force_host_platform_device_count=\d+", "", os.environ["XLA_FLAGS"])
-    base = {
-        **os.environ,
-        "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count=1",
-        "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}",
-        "JAX_NUM_PROCESSES": "2",
-    }
+    coordinator = {"JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}", "JAX_NUM_PROCESSES": "2"}
     logs = [open(tmp_path / f"process{i}.log", "w+") for i in range(2)]
     procs = [
-        subprocess.Popen(
-            [sys.executable, *args],
-            cwd=ROOT,
-            env={**base, "JAX_PROCESS_ID": str(i)},
+        start_python(
+            args,
+            devices=1,
+            env={**coordinator, "JAX_PROCESS_ID": str(i)},
             stdout=logs[i],
             stderr=subprocess.STDOUT,
             text=True,
@@ -101,8 +91,8 @@ def _processes(args: list[str], timeout: float, tmp_path) -> list[subprocess.Com
     return results
 
 
-def test_two_processes_reset_their_envs_and_meet_in_a_collective(tmp_path):
-    for i, result in enumerate(_processes(["-c", RESET], 300, tmp_path)):
+def test_two_processes_reset_their_envs_and_meet_in_a_collective(start_python, tmp_path):
+    for i, result in enumerate(_processes(start_python, ["-c", RESET], 300, tmp_path)):
         assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
         # 2 processes, 2 devices in all, and the psum saw one 1.0 from each
         assert "RESULT 2 2 2.0" in result.stdout, result.stdout[-3000:]
@@ -110,11 +100,12 @@ def test_two_processes_reset_their_envs_and_meet_in_a_collective(tmp_path):
         assert "ANY True False" in result.stdout, result.stdout[-3000:]
 
 
-def test_each_process_restores_its_own_part_of_a_checkpoint(tmp_path):
+def test_each_process_restores_its_own_part_of_a_checkpoint(start_python, tmp_path):
     """orbax writes a numpy leaf from process 0 alone: before checkpoint._global, process 1
     resumed with process 0's envs, replay and keys (and a resumed run drifted from a straight
     one)."""
-    results = _processes(["-c", CHECKPOINT, str(tmp_path / "checkpoints")], 300, tmp_path)
+    args = ["-c", CHECKPOINT, str(tmp_path / "checkpoints")]
+    results = _processes(start_python, args, 300, tmp_path)
     for i, result in enumerate(results):
         assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
         want = f"RESTORED {i} [[{10.0 + i}, {10.0 + i}, {10.0 + i}]] (1, 0) 7"
@@ -136,13 +127,14 @@ def _records(logdir):
 
 
 @pytest.mark.slow
-def test_a_distributed_run_trains_and_resumes_over_two_processes(tmp_path):
+def test_a_distributed_run_trains_and_resumes_over_two_processes(start_python, tmp_path):
     """512 env steps, resumed to 1024, equal in every logged figure to 1024 in one go."""
     args = ["-m", "experiments.run", "env=point_circle1", "preset=debug", "distributed=true"]
     args += ["eval_every=512", "checkpoint_every=512"]
     resumed, straight = tmp_path / "resumed", tmp_path / "straight"
     for steps, logdir in ((512, resumed), (1024, resumed), (1024, straight)):
-        results = _processes([*args, f"steps={steps}", f"logdir={logdir}"], 900, tmp_path)
+        run = [*args, f"steps={steps}", f"logdir={logdir}"]
+        results = _processes(start_python, run, 900, tmp_path)
         for i, result in enumerate(results):
             assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
         summary = json.loads((logdir / "summary.json").read_text())
