@@ -34,5 +34,10 @@ format: $(VENV)/.installed
 run: $(VENV)/.installed
 	$(PY) -m experiments.run env=car_circle1 $(ARGS)
 
+# The look-ahead benchmark (issue 5's tables): preset=quick (< 2 min on a CPU) unless ARGS says
+# otherwise, e.g. make bench ARGS="preset=full out=benchmarks/results/mine.json".
+bench: $(VENV)/.installed
+	$(PY) -m experiments.bench_lookahead $(ARGS)
+
 clean:
 	rm -rf $(VENV) .pytest_cache .jax_cache
