@@ -57,6 +57,16 @@
 #      world-model update 4.3 ms but slowed the behaviour update 1.0 ms, H200), then with
 #      agent.behaviour.unroll=1 and =15 (the H = 15 imagination fully unrolled). JSON
 #      profile_b64_unroll_{base,beh1,beh15}.json.
+#   m: XLA's concurrent command buffers (--xla_gpu_command_buffer_scheduling_mode=CONCURRENT:
+#      independent kernels inside a CUDA graph may run side by side, where the default LHS mode
+#      serialises them; a backward pass's weight and input gradients are independent, and every
+#      chain here is latency-bound per kernel): profile_train (no trace) at the preset with joint
+#      imagination and scan_unroll=2, without and with the flag (profile_b64_cmdbuf_{base,
+#      concurrent}.json), then the shield decision in the device loop at N = 1,024, H = 15
+#      (scan_in_loop in float32, scan_unrolled_bf16_in_loop), without and with it
+#      (lookahead_inloop_cmdbuf_{base,concurrent}.json). The flag is said to cost up to ≈ 2.2×
+#      peak memory (its buffer assignment packs temporaries less): the JSON records each update's
+#      compiled scratch. The value is accepted by this jax 0.11.2's XLA (checked on the CPU).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
@@ -77,6 +87,20 @@ if [ "$1" = k ]; then
     "nocmdbuf 590 --xla_gpu_enable_command_buffer="; do
     read -r name limit flag <<< "$variant"
     XLA_FLAGS="$base_flags $flag" profile $limit b64_xla_$name trace=false
+  done
+  exit 0
+fi
+if [ "$1" = m ]; then
+  base_flags=${XLA_FLAGS:-}
+  concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
+  XLA_FLAGS="$base_flags" profile 150 b64_cmdbuf_base trace=false
+  XLA_FLAGS="$base_flags $concurrent" profile 300 b64_cmdbuf_concurrent trace=false
+  for variant in "base 445 " "concurrent 590 $concurrent"; do
+    read -r name limit flag <<< "$variant"
+    XLA_FLAGS="$base_flags $flag" timeout --foreground $((limit - SECONDS)) \
+      python -m experiments.bench_lookahead preset=full n= h=15 in_loop_n=1024 in_loop=16 \
+      repeats=20 unrolled_n= prototype_n= cem_n= compare_safe_n= profile_n= \
+      out=$OUT/lookahead_inloop_cmdbuf_$name.json 2>&1 | grep -v warp | tail -5
   done
   exit 0
 fi
