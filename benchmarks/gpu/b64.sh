@@ -50,8 +50,10 @@
 #      needs ≈ 20 % off them on an H100): profile_train (no trace) at the preset with joint
 #      imagination and scan_unroll=2 under each of: no extra flag; --xla_gpu_enable_triton_gemm=false
 #      (cuBLAS for every matmul); --xla_gpu_enable_latency_hiding_scheduler=true;
-#      --xla_gpu_enable_command_buffer= (no command buffers). JSON
-#      profile_b64_xla_{base,notriton,lhs,nocmdbuf}.json (each records its XLA_FLAGS).
+#      --xla_gpu_command_buffer_unroll_loops=true (a loop inside a CUDA graph unrolled into it,
+#      no conditional node per iteration; no command buffers at all was 0.4–0.6 ms slower per
+#      shield decision, so not retried). JSON profile_b64_xla_{base,notriton,lhs,unroll}.json
+#      (each records its XLA_FLAGS).
 #   l: the imagination's own unroll (agent.behaviour.unroll; the same numbers, tested): profile_train
 #      (no trace) at the preset with joint imagination and scan_unroll=2 (which sped the
 #      world-model update 4.3 ms but slowed the behaviour update 1.0 ms, H200), then with
@@ -84,7 +86,7 @@ if [ "$1" = k ]; then
   base_flags=${XLA_FLAGS:-}
   for variant in "base 140 " "notriton 280 --xla_gpu_enable_triton_gemm=false" \
     "lhs 420 --xla_gpu_enable_latency_hiding_scheduler=true" \
-    "nocmdbuf 590 --xla_gpu_enable_command_buffer="; do
+    "unroll 590 --xla_gpu_command_buffer_unroll_loops=true"; do
     read -r name limit flag <<< "$variant"
     XLA_FLAGS="$base_flags $flag" profile $limit b64_xla_$name trace=false
   done
