@@ -95,9 +95,11 @@ fi
 if [ "$1" = m ]; then
   base_flags=${XLA_FLAGS:-}
   concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
-  XLA_FLAGS="$base_flags" profile 150 b64_cmdbuf_base trace=false
-  XLA_FLAGS="$base_flags $concurrent" profile 300 b64_cmdbuf_concurrent trace=false
-  for variant in "base 445 " "concurrent 590 $concurrent"; do
+  # M_LIMITS: the call's second at which each of the four parts is cut off (a shorter loan).
+  read -r until1 until2 until3 until4 <<< "${M_LIMITS:-150 300 445 590}"
+  XLA_FLAGS="$base_flags" profile $until1 b64_cmdbuf_base trace=false
+  XLA_FLAGS="$base_flags $concurrent" profile $until2 b64_cmdbuf_concurrent trace=false
+  for variant in "base $until3 " "concurrent $until4 $concurrent"; do
     read -r name limit flag <<< "$variant"
     XLA_FLAGS="$base_flags $flag" timeout --foreground $((limit - SECONDS)) \
       python -m experiments.bench_lookahead preset=full n= h=15 in_loop_n=1024 in_loop=16 \
