@@ -94,6 +94,8 @@
 #   redirection; name_of now shortens long names and `start` ends when a run did not start.)
 # Next loan's first candidate: the schedule settings (the RUNS above without env.action_band)
 # with seed=1, the run lost at 312k (S = budget - 200; 1e6 needs S ≈ 1,480 on an H100).
+# (2026-12-24, fourth session: no machine in 1,800 s of tries, nothing ran. With less than
+# ≈ 1,300 s of a loan left, run `benchmarks/gpu/b64.sh m` instead: concurrent command buffers.)
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
