@@ -94,7 +94,8 @@
 #   redirection; name_of now shortens long names and `start` ends when a run did not start.)
 # Next loan's first candidate: the schedule settings (the RUNS above without env.action_band)
 # with seed=1, the run lost at 312k (S = budget - 200; 1e6 needs S ≈ 1,480 on an H100).
-# (2026-12-24, fourth session: no machine in 1,800 s of tries, nothing ran. With less than
+# (2026-12-24, fourth session: 11 failed starts, 9 refusals and two machines taken back
+# mid-call used 1,581 of the 1,800 s, and nothing ran. With less than
 # ≈ 1,300 s of a loan left, run `benchmarks/gpu/b64.sh m` instead: concurrent command buffers.)
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
