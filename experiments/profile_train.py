@@ -2,6 +2,7 @@
 
     python -m experiments.profile_train [env=point_circle1] [preset=default] [repeats=3]
                                         [out=PATH] [trace_dir=DIR] [trace=true] [memory_only=false]
+                                        [parts=world_model,behaviour]
                                         [any experiments.run override,
                                         e.g. agent.batch_size=64 agent.compute_dtype=bfloat16]
 
@@ -18,6 +19,9 @@ Each update's compiled memory (XLA's buffer assignment: scratch, arguments, outp
 too; `memory_only=true` compiles both updates and reports only that, without running them, so it
 works for shapes the machine could not run (e.g. the default preset's memory on a small CPU);
 `trace=false` times the updates and reports their memory without the profiler.
+`parts` names what is timed, comma-separated, of world_model, behaviour and train_step (the whole
+`Agent.train_step`, both updates as one program, as the training loop runs them: its time against
+the two parts' sum shows what XLA overlaps, e.g. with `agent.behaviour.pre_update_world_model`).
 Prints a table and writes JSON (default benchmarks/results/profile_train_<backend>.json); the raw
 traces stay under trace_dir (default /tmp/profile_train) for https://ui.perfetto.dev.
 """
@@ -43,7 +47,9 @@ OWN_KEYS = {
     "trace_dir": "/tmp/profile_train",
     "memory_only": False,
     "trace": True,
+    "parts": "world_model,behaviour",
 }
+PARTS = ("world_model", "behaviour", "train_step")
 GIB = 2**30
 
 
@@ -65,7 +71,14 @@ def compiled_memory(compiled) -> dict:
 
 
 def run(own: dict, overrides: list[str]) -> dict:
-    """Time and profile both updates; returns the JSON-able result."""
+    """Time and profile the updates named by own["parts"]; returns the JSON-able result."""
+    wanted = [p for p in own["parts"].split(",") if p]
+    unknown = sorted(set(wanted) - set(PARTS))
+    if unknown or not wanted:
+        raise SystemExit(
+            f"profile_train: parts={own['parts']!r}: unknown part(s) {unknown}; "
+            f"give one or more of {', '.join(PARTS)}, comma-separated"
+        )
     cfg = config_lib.compose(overrides)
     import envs  # the env only gives the action size; no physics runs here
 
@@ -81,17 +94,24 @@ def run(own: dict, overrides: list[str]) -> dict:
     else:
         state = jax.jit(agent.init)(key)
         batch = make_batch(jax.random.key(1))
-    start = time.perf_counter()
-    world_model = jax.jit(agent.update_world_model).lower(state, batch, key).compile()
-    wm_compile = time.perf_counter() - start
-    if memory_only:  # the posterior's shapes, as the compiled program returns it
-        posterior = world_model.out_info[1]
-    else:
-        _, posterior, _ = jax.block_until_ready(world_model(state, batch, key))
-    start = time.perf_counter()
-    behaviour = jax.jit(update_behaviour).lower(state, posterior, batch, key).compile()
-    beh_compile = time.perf_counter() - start
-    memory = {"world_model": compiled_memory(world_model), "behaviour": compiled_memory(behaviour)}
+    compiled, compile_s = {}, {}
+
+    def compile_part(name, fn, *args):
+        start = time.perf_counter()
+        compiled[name] = jax.jit(fn).lower(*args).compile()
+        compile_s[name] = time.perf_counter() - start
+
+    if {"world_model", "behaviour"} & set(wanted):  # behaviour runs on the world model's posterior
+        compile_part("world_model", agent.update_world_model, state, batch, key)
+        if memory_only:  # the posterior's shapes, as the compiled program returns it
+            posterior = compiled["world_model"].out_info[1]
+        else:
+            _, posterior, _ = jax.block_until_ready(compiled["world_model"](state, batch, key))
+        if "behaviour" in wanted:
+            compile_part("behaviour", update_behaviour, state, posterior, batch, key)
+    if "train_step" in wanted:
+        compile_part("train_step", agent.train_step, state, batch, key)
+    memory = {name: compiled_memory(compiled[name]) for name in wanted}
     dev = jax.devices()[0]
     header = dict(
         benchmark="profile_train",
@@ -104,24 +124,19 @@ def run(own: dict, overrides: list[str]) -> dict:
         memory_only=memory_only,
     )
     if memory_only:
-        compile_s = {"world_model": wm_compile, "behaviour": beh_compile}
         return dict(header, **{n: dict(compile_s=compile_s[n], memory=memory[n]) for n in memory})
-    parts = {
-        "world_model": (
-            lambda: world_model(state, batch, key)[2],
-            wm_compile,
-        ),
-        "behaviour": (
-            lambda: behaviour(state, posterior, batch, key)[1],
-            beh_compile,
-        ),
+    calls = {
+        "world_model": lambda: compiled["world_model"](state, batch, key)[2],
+        "behaviour": lambda: compiled["behaviour"](state, posterior, batch, key)[1],
+        "train_step": lambda: compiled["train_step"](state, batch, key)[1],
     }
     result = {}
-    for name, (fn, compile_s) in parts.items():
+    for name in wanted:
+        fn = calls[name]
         timing = timed(fn, max(5, own["repeats"]))
         wall_ms = timing["median_s"] * 1e3
         result[name] = dict(
-            compile_s=compile_s,
+            compile_s=compile_s[name],
             wall_ms=wall_ms,
             wall_p10_ms=timing["p10_s"] * 1e3,
             wall_p90_ms=timing["p90_s"] * 1e3,
@@ -138,7 +153,7 @@ def main(argv: list[str] | None = None) -> None:
     own, overrides = parse(sys.argv[1:] if argv is None else argv)
     result = run(own, overrides)
     print(f"\nUpdates on {result['device']} ({' '.join(overrides)}), batch T×B = {result['batch']}")
-    for name in ("world_model", "behaviour"):
+    for name in (p for p in PARTS if p in result):
         r = result[name]
         mem = r["memory"]
         print(

@@ -520,13 +520,18 @@ class Agent:
         """One update of every part on batch [T, B] (interfaces.md); returns (state, metrics).
 
         Order: world model → control actor + reward critic → safe actor + cost critic →
-        discriminator → Lagrange multiplier; each part sees the parts updated before it.
+        discriminator → Lagrange multiplier; each part sees the parts updated before it, except
+        that with `behaviour.pre_update_world_model` the behaviour update imagines with the
+        world model from before this step's update.
         """
         wm_key, control_key, safe_key, disc_key = jax.random.split(as_key(key), 4)
-        state, posterior, wm_metrics = self.update_world_model(state, batch, wm_key)
+        updated, posterior, wm_metrics = self.update_world_model(state, batch, wm_key)
+        if not self.config.behaviour.pre_update_world_model:
+            state = updated
         state, behaviour_metrics = self.update_behaviour(
             state, posterior, batch, (control_key, safe_key, disc_key)
         )
+        state = state.replace(world_model=updated.world_model)
         metrics = {**wm_metrics, **behaviour_metrics}
         metrics = self._mean({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
         return state.replace(step=state.step + 1), metrics

@@ -146,6 +146,13 @@ class BehaviourConfig:
     # drives most steps and the return falls with its share (README, Results). At w = 1 on the
     # CPU it cost 1.5-5.9x the training cost (results/cpu_small_ablation_safe_reward/).
     safe_reward: float = 0.0
+    # Imagine with the world model's parameters from before this step's world-model update
+    # (DreamerV3's order, where one loss holds every part) instead of after it (the spec's order,
+    # default): the behaviour update then no longer waits for the world model's backward pass
+    # and optimiser step, so the two updates are independent chains in one program, which a
+    # GPU can overlap. The imagination lags the world model by one update; the posterior starts
+    # are the same in both orders (the world-model update's forward pass).
+    pre_update_world_model: bool = False
 
     def __post_init__(self):
         name = "BehaviourConfig"

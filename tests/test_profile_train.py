@@ -100,3 +100,10 @@ def test_bench_lookahead_profile_reads_per_decision(monkeypatch):
     assert p["busy_ms_per_decision"] == pytest.approx(38 / 4 / 1e3)
     assert p["idle_ms"] == pytest.approx(1.0 - 38 / 4 / 1e3)
     assert p["trace"] == "/tmp/t/perfetto_trace.json.gz"
+
+
+def test_unknown_part_is_named():
+    from experiments import profile_train
+
+    with pytest.raises(SystemExit, match=r"parts='world_model,oops'.*\['oops'\].*train_step"):
+        profile_train.run(dict(profile_train.OWN_KEYS, parts="world_model,oops"), [])

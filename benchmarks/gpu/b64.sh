@@ -69,6 +69,14 @@
 #      (lookahead_inloop_cmdbuf_{base,concurrent}.json). The flag is said to cost up to ≈ 2.2×
 #      peak memory (its buffer assignment packs temporaries less): the JSON records each update's
 #      compiled scratch. The value is accepted by this jax 0.11.2's XLA (checked on the CPU).
+#   n: the update order (agent.behaviour.pre_update_world_model=true: the behaviour update
+#      imagines with the world model from before the step's update, DreamerV3's order, so the two
+#      updates are independent chains of one program) with and without m's CONCURRENT flag:
+#      profile_train parts=train_step (the whole train_step as the loop runs it, no trace) at the
+#      preset with joint imagination and scan_unroll=2, spec order / pre-update order, each
+#      without and with the flag, JSON profile_b64_step_{spec,pre}_{base,concurrent}.json.
+#      N_LIMITS as M_LIMITS. The order changes the numbers (not an implementation key): its
+#      sample efficiency needs its own check (CPU: results/cpu_small_ablation_update_order/).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
@@ -105,6 +113,18 @@ if [ "$1" = m ]; then
       python -m experiments.bench_lookahead preset=full n= h=15 in_loop_n=1024 in_loop=16 \
       repeats=20 unrolled_n= prototype_n= cem_n= compare_safe_n= profile_n= \
       out=$OUT/lookahead_inloop_cmdbuf_$name.json 2>&1 | grep -v warp | tail -5
+  done
+  exit 0
+fi
+if [ "$1" = n ]; then
+  base_flags=${XLA_FLAGS:-}
+  concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
+  read -r until1 until2 until3 until4 <<< "${N_LIMITS:-150 300 445 590}"
+  for variant in "spec_base $until1 false " "pre_base $until2 true " \
+    "spec_concurrent $until3 false $concurrent" "pre_concurrent $until4 true $concurrent"; do
+    read -r name limit pre flag <<< "$variant"
+    XLA_FLAGS="$base_flags $flag" profile $limit b64_step_$name trace=false parts=train_step \
+      agent.behaviour.pre_update_world_model=$pre
   done
   exit 0
 fi
