@@ -65,6 +65,7 @@ IMPLEMENTATION_KEYS = (
     "agent.behaviour.remat",
     "agent.behaviour.unroll",
     "deterministic",
+    "triton_gemm",
 )
 # Keys that change only what the evaluation measures (the eval shield), not the training numbers.
 EVAL_KEYS = (
@@ -172,6 +173,12 @@ class RunConfig:
     # --xla_gpu_deterministic_ops=true in XLA_FLAGS before JAX starts (deterministic scatter,
     # reductions and matmuls, no autotuning), at a speed cost. On the CPU runs repeat anyway.
     deterministic: bool = False
+    # XLA's Triton GEMM emitter on a GPU. false: experiments.run puts
+    # --xla_gpu_enable_triton_gemm=false in XLA_FLAGS before JAX starts, so every matmul goes to
+    # cuBLAS. The same numbers to float rounding. On an H100 (2026-12-24) it cut the shield
+    # decision 12 % (bf16, N = 1,024, H = 15: 1.887 → 1.665 ms), the two updates' compile
+    # 108 → 64 s, and left their time the same (91.3 → 90.6 ms). Ignored on a CPU.
+    triton_gemm: bool = True
     # A branch: start this (new) run from another run directory's checkpoint, its whole state
     # (parameters, optimisers, replay, λ, envs, keys, step) and its metrics up to that step, under
     # this run's config, which may change any key whose arrays keep their shapes (e.g. the
@@ -475,19 +482,48 @@ def compose(overrides: list[str] | None = None) -> RunConfig:
 
 _DETERMINISTIC_NAME = "--xla_gpu_deterministic_ops"
 DETERMINISTIC_FLAG = f"{_DETERMINISTIC_NAME}=true"
+_TRITON_GEMM_NAME = "--xla_gpu_enable_triton_gemm"
+NO_TRITON_GEMM_FLAG = f"{_TRITON_GEMM_NAME}=false"
+
+
+def with_xla_flag(xla_flags: str, flag: str) -> str:
+    """`xla_flags` (an XLA_FLAGS value) with `flag` (--name=value), replacing any other value of
+    that name."""
+    name = flag.split("=")[0]
+    kept = [f for f in xla_flags.split() if f.split("=")[0] != name]
+    return " ".join([*kept, flag])
 
 
 def with_deterministic_flag(xla_flags: str) -> str:
-    """`xla_flags` (an XLA_FLAGS value) with DETERMINISTIC_FLAG, replacing any other value of it."""
-    kept = [f for f in xla_flags.split() if f.split("=")[0] != _DETERMINISTIC_NAME]
-    return " ".join([*kept, DETERMINISTIC_FLAG])
+    """`xla_flags` with DETERMINISTIC_FLAG, replacing any other value of it."""
+    return with_xla_flag(xla_flags, DETERMINISTIC_FLAG)
+
+
+def run_xla_flags(cfg: RunConfig, xla_flags: str) -> str:
+    """The XLA_FLAGS value a run of `cfg` starts JAX with: `xla_flags` plus what `deterministic`
+    and `triton_gemm` ask for (experiments.run sets it before JAX starts)."""
+    if cfg.deterministic:
+        xla_flags = with_xla_flag(xla_flags, DETERMINISTIC_FLAG)
+    if not cfg.triton_gemm:
+        xla_flags = with_xla_flag(xla_flags, NO_TRITON_GEMM_FLAG)
+    return xla_flags
+
+
+def _flag_value(xla_flags: str, name: str) -> str | None:
+    """The last value `xla_flags` gives flag `name` (a bare --name is "true"), None if none."""
+    values = [
+        f.split("=", 1)[1] if "=" in f else "true"
+        for f in xla_flags.split()
+        if f.split("=")[0] == name
+    ]
+    return values[-1].lower() if values else None
 
 
 def has_deterministic_flag(xla_flags: str) -> bool:
     """True if `xla_flags` turns XLA's deterministic GPU ops on (its last setting wins)."""
-    values = [
-        f.split("=", 1)[1] if "=" in f else "true"
-        for f in xla_flags.split()
-        if f.split("=")[0] == _DETERMINISTIC_NAME
-    ]
-    return bool(values) and values[-1].lower() in ("true", "1")
+    return _flag_value(xla_flags, _DETERMINISTIC_NAME) in ("true", "1")
+
+
+def has_no_triton_gemm_flag(xla_flags: str) -> bool:
+    """True if `xla_flags` turns XLA's Triton GEMM emitter off (its last setting wins)."""
+    return _flag_value(xla_flags, _TRITON_GEMM_NAME) in ("false", "0")

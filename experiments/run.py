@@ -92,10 +92,10 @@ def main(node: DictConfig) -> None:
     except config_lib.ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)
-    if cfg.deterministic:  # XLA reads its flags when the backend starts, below
-        os.environ["XLA_FLAGS"] = config_lib.with_deterministic_flag(
-            os.environ.get("XLA_FLAGS", "")
-        )
+    # deterministic, triton_gemm: XLA reads its flags when the backend starts, below.
+    flags = config_lib.run_xla_flags(cfg, os.environ.get("XLA_FLAGS", ""))
+    if flags != os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = flags
     import jax  # after the config checks: starting the backend takes a moment
 
     if cfg.distributed:  # before anything below starts the backend

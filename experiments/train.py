@@ -484,25 +484,34 @@ def _crossed(before: int, after: int, every: int) -> bool:
     return after // every > before // every
 
 
-def check_deterministic(cfg: config_lib.RunConfig, backend: str | None = None) -> None:
-    """ConfigError if `deterministic=true` asks for what this process cannot give: on a GPU,
-    XLA's deterministic ops must be in XLA_FLAGS before JAX started (experiments.run puts them
-    there; a caller of `train` in its own process must). On a CPU runs repeat without them."""
-    if not cfg.deterministic or (backend or jax.default_backend()) == "cpu":
+def check_xla_flags(cfg: config_lib.RunConfig, backend: str | None = None) -> None:
+    """ConfigError if `deterministic=true` or `triton_gemm=false` asks for what this process
+    cannot give: on a GPU, their XLA flags must be in XLA_FLAGS before JAX started
+    (experiments.run puts them there; a caller of `train` in its own process must). On a CPU
+    runs repeat without them, and there is no Triton GEMM."""
+    if (backend or jax.default_backend()) == "cpu":
         return
-    if not config_lib.has_deterministic_flag(os.environ.get("XLA_FLAGS", "")):
-        raise config_lib.ConfigError(
-            f"deterministic=true: XLA_FLAGS lacks {config_lib.DETERMINISTIC_FLAG}, which must be "
-            "set before JAX starts (python -m experiments.run sets it; in your own process, set "
-            "the environment variable before importing jax)"
-        )
+    flags = os.environ.get("XLA_FLAGS", "")
+    wanted = [
+        (cfg.deterministic, config_lib.has_deterministic_flag, "deterministic=true",
+         config_lib.DETERMINISTIC_FLAG),
+        (not cfg.triton_gemm, config_lib.has_no_triton_gemm_flag, "triton_gemm=false",
+         config_lib.NO_TRITON_GEMM_FLAG),
+    ]  # fmt: skip
+    for asked, has, key, flag in wanted:
+        if asked and not has(flags):
+            raise config_lib.ConfigError(
+                f"{key}: XLA_FLAGS lacks {flag}, which must be set before JAX starts "
+                "(python -m experiments.run sets it; in your own process, set the environment "
+                "variable before importing jax)"
+            )
 
 
 def train(cfg: config_lib.RunConfig) -> dict:
     """Train (or resume) the run `cfg` describes; returns the summary also saved as summary.json."""
     if cfg.distributed:  # (python -m experiments.run has started it already)
         parallel.start_distributed()
-    check_deterministic(cfg)
+    check_xla_flags(cfg)
     cfg = dataclasses.replace(cfg, logdir=os.path.abspath(cfg.logdir))
     chief = jax.process_index() == 0
     plan = plan_init(cfg)  # before the run dir is touched: a bad init_from leaves nothing behind
@@ -711,6 +720,7 @@ def summarise_run(
         "wall_seconds": wall,
         "elapsed_seconds": wall if elapsed is None else elapsed,
         "device": f"{jax.device_count()}x {jax.devices()[0].device_kind}",
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "eval_return_last10": float(np.mean([r["eval/return"] for r in tail])) if tail else None,
         "eval_cost_last10": float(np.mean([r["eval/cost"] for r in tail])) if tail else None,
         "eval_last10_evals": len(tail),  # how many evals those two means are over

@@ -543,10 +543,33 @@ def test_deterministic_flag_and_its_check(monkeypatch):
     cfg = config.compose(["env=point_circle1", "preset=debug", "deterministic=true"])
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
     with pytest.raises(config.ConfigError, match="XLA_FLAGS lacks --xla_gpu_deterministic_ops"):
-        train.check_deterministic(cfg, backend="gpu")
-    train.check_deterministic(cfg, backend="cpu")
-    train.check_deterministic(dataclasses.replace(cfg, deterministic=False), backend="gpu")
+        train.check_xla_flags(cfg, backend="gpu")
+    train.check_xla_flags(cfg, backend="cpu")
+    train.check_xla_flags(dataclasses.replace(cfg, deterministic=False), backend="gpu")
     monkeypatch.setenv("XLA_FLAGS", config.with_deterministic_flag(os.environ["XLA_FLAGS"]))
-    train.check_deterministic(cfg, backend="gpu")
+    train.check_xla_flags(cfg, backend="gpu")
     with pytest.raises(Exception, match="deterministic"):  # Hydra's typed schema refuses it
         config.compose(["env=point_circle1", "preset=debug", "deterministic=maybe"])
+
+
+def test_triton_gemm_flag_and_its_check(monkeypatch):
+    """triton_gemm=false: run_xla_flags adds the XLA flag (with deterministic's, if asked,
+    keeping the caller's own), and a GPU process without it is refused by name."""
+    from experiments import config, train
+
+    cfg = config.compose(["env=point_circle1", "preset=debug", "triton_gemm=false"])
+    off = config.NO_TRITON_GEMM_FLAG
+    assert config.run_xla_flags(cfg, "--a=1 --xla_gpu_enable_triton_gemm=true") == f"--a=1 {off}"
+    both = dataclasses.replace(cfg, deterministic=True)
+    assert config.run_xla_flags(both, "") == f"{config.DETERMINISTIC_FLAG} {off}"
+    default = config.compose(["env=point_circle1", "preset=debug"])
+    assert default.triton_gemm and config.run_xla_flags(default, "--a=1") == "--a=1"
+    assert config.has_no_triton_gemm_flag(off)
+    assert not config.has_no_triton_gemm_flag(f"{off} --xla_gpu_enable_triton_gemm=true")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    with pytest.raises(config.ConfigError, match="triton_gemm=false: XLA_FLAGS lacks " + off):
+        train.check_xla_flags(cfg, backend="gpu")
+    train.check_xla_flags(cfg, backend="cpu")
+    monkeypatch.setenv("XLA_FLAGS", config.run_xla_flags(cfg, os.environ["XLA_FLAGS"]))
+    train.check_xla_flags(cfg, backend="gpu")
+    assert "triton_gemm" in config.IMPLEMENTATION_KEYS  # may change on resume

@@ -52,8 +52,10 @@
 #      (cuBLAS for every matmul); --xla_gpu_enable_latency_hiding_scheduler=true;
 #      --xla_gpu_command_buffer_unroll_loops=true (a loop inside a CUDA graph unrolled into it,
 #      no conditional node per iteration; no command buffers at all was 0.4–0.6 ms slower per
-#      shield decision, so not retried). JSON profile_b64_xla_{base,notriton,lhs,unroll}.json
-#      (each records its XLA_FLAGS).
+#      shield decision, so not retried). JSON profile_b64_xla_{base,notriton,lhs}.json
+#      (each records its XLA_FLAGS). Run 2026-12-24 on an H100 (separate calls; the unroll flag
+#      too): no flag moved the updates' sum by more than 1 %; without Triton GEMM they compiled
+#      in 64 instead of 108 s (docs/benchmarks.md, "XLA's GPU flags, measured").
 #   l: the imagination's own unroll (agent.behaviour.unroll; the same numbers, tested): profile_train
 #      (no trace) at the preset with joint imagination and scan_unroll=2 (which sped the
 #      world-model update 4.3 ms but slowed the behaviour update 1.0 ms, H200), then with
@@ -69,6 +71,8 @@
 #      (lookahead_inloop_cmdbuf_{base,concurrent}.json). The flag is said to cost up to ≈ 2.2×
 #      peak memory (its buffer assignment packs temporaries less): the JSON records each update's
 #      compiled scratch. The value is accepted by this jax 0.11.2's XLA (checked on the CPU).
+#      Run 2026-12-24 on an H100 (benchmarks/results/*cmdbuf*_h100.json): no gain, +3.6–4.0 GiB
+#      of scratch per update.
 #   n: the update order (agent.behaviour.pre_update_world_model=true: the behaviour update
 #      imagines with the world model from before the step's update, DreamerV3's order, so the two
 #      updates are independent chains of one program) with and without m's CONCURRENT flag:
@@ -80,9 +84,16 @@
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
+flagged() {  # CMD...: CMD with XLA_FLAGS's words, unset if none (XLA reads " " as a file name)
+  local words
+  words=$(echo ${XLA_FLAGS:-})
+  if [ -n "$words" ]; then XLA_FLAGS="$words" "$@"; else env -u XLA_FLAGS "$@"; fi
+}
+# The limits below are the call's seconds, counted from its start, the wheel install included
+# (≈ 60 s on a fresh machine); one profile_train of both updates took ≈ 170 s on an H100.
 profile() {  # LIMIT NAME ARGS...: profile_train with $FAST and ARGS, cut off at the call's second LIMIT
   local limit=$1 name=$2; shift 2
-  timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train $FAST "$@" repeats=3 \
+  flagged timeout --foreground $((limit - SECONDS)) python -m experiments.profile_train $FAST "$@" repeats=3 \
     trace_dir=/tmp/prof_$name out=$OUT/profile_$name.json 2>&1 | grep -v warp | tail -16
 }
 train() {  # LIMIT NAME ARGS...: bench_train (2 epochs) with $FAST and ARGS, cut off at second LIMIT
@@ -92,9 +103,11 @@ train() {  # LIMIT NAME ARGS...: bench_train (2 epochs) with $FAST and ARGS, cut
 }
 if [ "$1" = k ]; then
   base_flags=${XLA_FLAGS:-}
-  for variant in "base 140 " "notriton 280 --xla_gpu_enable_triton_gemm=false" \
-    "lhs 420 --xla_gpu_enable_latency_hiding_scheduler=true" \
-    "unroll 590 --xla_gpu_command_buffer_unroll_loops=true"; do
+  # (Run 2026-12-24 on an H100 in separate calls: benchmarks/results/profile_b64_xla_*_h100.json,
+  # its base profile_b64_cmdbuf_base_h100.json; the unroll_loops flag's is
+  # profile_b64_xla_unroll_h100.json: four profiles do not fit one call.)
+  for variant in "base 230 " "notriton 410 --xla_gpu_enable_triton_gemm=false" \
+    "lhs 590 --xla_gpu_enable_latency_hiding_scheduler=true"; do
     read -r name limit flag <<< "$variant"
     XLA_FLAGS="$base_flags $flag" profile $limit b64_xla_$name trace=false
   done
@@ -104,12 +117,12 @@ if [ "$1" = m ]; then
   base_flags=${XLA_FLAGS:-}
   concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
   # M_LIMITS: the call's second at which each of the four parts is cut off (a shorter loan).
-  read -r until1 until2 until3 until4 <<< "${M_LIMITS:-150 300 445 590}"
+  read -r until1 until2 until3 until4 <<< "${M_LIMITS:-240 410 500 590}"
   XLA_FLAGS="$base_flags" profile $until1 b64_cmdbuf_base trace=false
   XLA_FLAGS="$base_flags $concurrent" profile $until2 b64_cmdbuf_concurrent trace=false
   for variant in "base $until3 " "concurrent $until4 $concurrent"; do
     read -r name limit flag <<< "$variant"
-    XLA_FLAGS="$base_flags $flag" timeout --foreground $((limit - SECONDS)) \
+    XLA_FLAGS="$base_flags $flag" flagged timeout --foreground $((limit - SECONDS)) \
       python -m experiments.bench_lookahead preset=full n= h=15 in_loop_n=1024 in_loop=16 \
       repeats=20 unrolled_n= prototype_n= cem_n= compare_safe_n= profile_n= \
       out=$OUT/lookahead_inloop_cmdbuf_$name.json 2>&1 | grep -v warp | tail -5
@@ -119,7 +132,7 @@ fi
 if [ "$1" = n ]; then
   base_flags=${XLA_FLAGS:-}
   concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
-  read -r until1 until2 until3 until4 <<< "${N_LIMITS:-150 300 445 590}"
+  read -r until1 until2 until3 until4 <<< "${N_LIMITS:-200 330 460 590}"
   for variant in "spec_base $until1 false " "pre_base $until2 true " \
     "spec_concurrent $until3 false $concurrent" "pre_concurrent $until4 true $concurrent"; do
     read -r name limit pre flag <<< "$variant"
@@ -129,7 +142,7 @@ if [ "$1" = n ]; then
   exit 0
 fi
 if [ "$1" = l ]; then
-  for variant in "base 170 " "beh1 340 agent.behaviour.unroll=1" "beh15 590 agent.behaviour.unroll=15"; do
+  for variant in "base 230 " "beh1 410 agent.behaviour.unroll=1" "beh15 590 agent.behaviour.unroll=15"; do
     read -r name limit extra <<< "$variant"
     profile $limit b64_unroll_$name trace=false $extra
   done

@@ -97,6 +97,11 @@
 # (2026-12-24, fourth session: 11 failed starts, 9 refusals and two machines taken back
 # mid-call used 1,581 of the 1,800 s, and nothing ran. With less than
 # ≈ 1,300 s of a loan left, run `benchmarks/gpu/b64.sh m` instead: concurrent command buffers.)
+# (2026-12-24, fifth session: failed starts and refusals left 1,100 s when an H100 came, too few
+# for this run; b64.sh m and k's flags ran instead, docs/benchmarks.md "XLA's GPU flags,
+# measured". Add ",triton_gemm=false" to the run's overrides: the same numbers to rounding, the
+# updates' compile 108 -> 64 s and the shield 12 % faster on that H100, update time unchanged.
+# S = budget - 200 still.)
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
