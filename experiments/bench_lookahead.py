@@ -479,6 +479,7 @@ def summarise(args: dict, base: Agent, rows: list[dict]) -> dict:
     return dict(
         benchmark="lookahead",
         device=device_name(),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
         backend=jax.default_backend(),
         jax_version=jax.__version__,
         preset=args["preset"],

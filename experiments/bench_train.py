@@ -56,9 +56,19 @@ def seconds(fn, repeats: int) -> float:
     return timed(fn, repeats)["median_s"]
 
 
+def check_xla_flags(cfg: config_lib.RunConfig, program: str) -> None:
+    """Exit naming the flag when `deterministic` / `triton_gemm` ask for XLA flags this process
+    did not start with (only experiments.run sets them; here XLA_FLAGS must)."""
+    try:
+        train_lib.check_xla_flags(cfg)
+    except config_lib.ConfigError as err:
+        raise SystemExit(f"{program}: {err}") from None
+
+
 def run(own: dict, overrides: list[str]) -> dict:
     """Time the loop; returns the JSON-able result."""
     cfg = config_lib.compose(overrides)
+    check_xla_flags(cfg, "bench_train")
     run = train_lib.Run(cfg)
     spec = run.spec
     state = run.init_state(cfg.seed)
@@ -112,6 +122,7 @@ def run(own: dict, overrides: list[str]) -> dict:
     return dict(
         benchmark="train",
         device=getattr(dev, "device_kind", dev.platform),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
         num_devices=jax.device_count(),
         backend=jax.default_backend(),
         overrides=overrides,

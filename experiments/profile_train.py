@@ -80,6 +80,7 @@ def run(own: dict, overrides: list[str]) -> dict:
             f"give one or more of {', '.join(PARTS)}, comma-separated"
         )
     cfg = config_lib.compose(overrides)
+    bench_train.check_xla_flags(cfg, "profile_train")
     import envs  # the env only gives the action size; no physics runs here
 
     action_size = envs.make(cfg.env.name, num_envs=1, image_size=0).action_size
