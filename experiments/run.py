@@ -82,16 +82,28 @@ def saved_run(node: DictConfig, logdir: str, hydra_cfg) -> config_lib.RunConfig 
     return cfg
 
 
+def _exit(code: int, logdir: str | None) -> None:
+    """Exit with `code`, first removing the run directory if it is empty: Hydra creates it
+    before `main` runs, and a run refused before writing anything should leave nothing."""
+    try:
+        if logdir and os.path.isdir(logdir) and not os.listdir(logdir):
+            os.rmdir(logdir)
+    except OSError:
+        pass  # e.g. another process wrote to it meanwhile: keep it
+    sys.exit(code)
+
+
 @hydra.main(config_path="conf", config_name="config", version_base=None)
 def main(node: DictConfig) -> None:
     """Validate the config, then train; errors print one clear line and exit non-zero."""
+    logdir = None
     try:
         logdir = _logdir(node)
         saved = saved_run(node, logdir, HydraConfig.get())
         cfg = saved or config_lib.from_dictconfig(node, logdir=logdir)
     except config_lib.ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
-        sys.exit(2)
+        _exit(2, logdir)
     # deterministic, triton_gemm: XLA reads its flags when the backend starts, below.
     flags = config_lib.run_xla_flags(cfg, os.environ.get("XLA_FLAGS", ""))
     if flags != os.environ.get("XLA_FLAGS", ""):
@@ -105,13 +117,13 @@ def main(node: DictConfig) -> None:
             parallel.start_distributed()
         except ValueError as err:  # e.g. JAX_NUM_PROCESSES=two
             print(f"distributed=true: {err}", file=sys.stderr)
-            sys.exit(2)
+            _exit(2, cfg.logdir)
     # The preset chosen now; a saved run's was checked (or forced) when it started.
     preset = None if saved else HydraConfig.get().runtime.choices.get("preset")
     backend = jax.default_backend()
     if preset == "default" and backend == "cpu" and not cfg.force:
         print(CPU_NOTE.format(backend=backend, env=cfg.env.name), file=sys.stderr)
-        sys.exit(2)
+        _exit(2, cfg.logdir)
     jax.config.update(
         "jax_compilation_cache_dir",
         os.environ.get("NIGHTMARE_JAX_CACHE", os.path.abspath(".jax_cache")),
@@ -129,7 +141,7 @@ def main(node: DictConfig) -> None:
         config_lib.ConfigError,
     ) as err:
         print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
+        _exit(1, cfg.logdir)
     print(
         f"done: {summary.get('env_steps')} env steps in {summary.get('elapsed_seconds', 0):.0f} s "
         f"({summary.get('wall_seconds', 0):.0f} s of epochs); "

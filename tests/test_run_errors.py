@@ -45,7 +45,7 @@ def test_bad_cli_input_fails_fast(tmp_path, run_python, args, message):
     assert result.returncode != 0
     assert message in result.stderr, result.stderr[-2000:]
     assert seconds < 60
-    assert not (logdir / "config.yaml").exists()
+    assert not logdir.exists()  # not even the empty directory Hydra made for it
 
 
 def test_plot_missing_run_dir(tmp_path, run_python):
