@@ -97,7 +97,7 @@
 # (2026-12-24, fourth session: 11 failed starts, 9 refusals and two machines taken back
 # mid-call used 1,581 of the 1,800 s, and nothing ran. With less than
 # ≈ 1,300 s of a loan left, run `benchmarks/gpu/b64.sh m` instead: concurrent command buffers.)
-# (2026-12-24, fifth session: failed starts and refusals left 1,100 s when an H100 came, too few
+# (2026-12-24, fifth session: failed starts and refusals left ≈ 1,250 s when an H100 came, too few
 # for this run; b64.sh m and k's flags ran instead, docs/benchmarks.md "XLA's GPU flags,
 # measured". Add ",triton_gemm=false" to the run's overrides: the same numbers to rounding, the
 # updates' compile 108 -> 64 s and the shield 12 % faster on that H100, update time unchanged.
