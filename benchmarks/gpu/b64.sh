@@ -79,7 +79,12 @@
 #      profile_train parts=train_step (the whole train_step as the loop runs it, no trace) at the
 #      preset with joint imagination and scan_unroll=2, spec order / pre-update order, each
 #      without and with the flag, JSON profile_b64_step_{spec,pre}_{base,concurrent}.json.
-#      N_LIMITS as M_LIMITS. The order changes the numbers (not an implementation key): its
+#      N_LIMITS as M_LIMITS.
+#   o: no Triton GEMM in the training loop itself (run key triton_gemm=false; its update and shield
+#      figures are docs/benchmarks.md's "XLA's GPU flags, measured"): bench_train (2 epochs: the
+#      whole pmapped epoch's compile, collection with the shield, both updates) at the paper runs'
+#      shape (64 envs, joint imagination, scan_unroll=2) without and with it, JSON
+#      train_point_n64_triton_{true,false}.json (compile_s is the epoch's compile). The order changes the numbers (not an implementation key): its
 #      sample efficiency needs its own check (CPU: results/cpu_small_ablation_update_order/).
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -98,7 +103,7 @@ profile() {  # LIMIT NAME ARGS...: profile_train with $FAST and ARGS, cut off at
 }
 train() {  # LIMIT NAME ARGS...: bench_train (2 epochs) with $FAST and ARGS, cut off at second LIMIT
   local limit=$1 name=$2; shift 2
-  timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 $FAST "$@" \
+  flagged timeout --foreground $((limit - SECONDS)) python -m experiments.bench_train epochs=2 $FAST "$@" \
     out=$OUT/train_point_$name.json 2>&1 | grep -v warp | tail -9
 }
 if [ "$1" = k ]; then
@@ -139,6 +144,12 @@ if [ "$1" = n ]; then
     XLA_FLAGS="$base_flags $flag" profile $limit b64_step_$name trace=false parts=train_step \
       agent.behaviour.pre_update_world_model=$pre
   done
+  exit 0
+fi
+if [ "$1" = o ]; then
+  train 300 n64_triton_true num_envs=64
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_triton_gemm=false" \
+    train 590 n64_triton_false num_envs=64 triton_gemm=false
   exit 0
 fi
 if [ "$1" = l ]; then

@@ -101,7 +101,7 @@
 # for this run; b64.sh m and k's flags ran instead, docs/benchmarks.md "XLA's GPU flags,
 # measured". Add ",triton_gemm=false" to the run's overrides: the same numbers to rounding, the
 # updates' compile 108 -> 64 s and the shield 12 % faster on that H100, update time unchanged.
-# S = budget - 200 still.)
+# S = budget - 200 still. With less of a loan: b64.sh o, the same flag in bench_train's loop.)
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
