@@ -499,31 +499,41 @@ def with_deterministic_flag(xla_flags: str) -> str:
     return with_xla_flag(xla_flags, DETERMINISTIC_FLAG)
 
 
+def required_xla_flags(cfg: RunConfig) -> list[tuple[str, str]]:
+    """(run key setting, XLA flag) for each XLA flag `cfg` needs before JAX starts."""
+    wanted = [
+        (cfg.deterministic, "deterministic=true", DETERMINISTIC_FLAG),
+        (not cfg.triton_gemm, "triton_gemm=false", NO_TRITON_GEMM_FLAG),
+    ]
+    return [(key, flag) for asked, key, flag in wanted if asked]
+
+
 def run_xla_flags(cfg: RunConfig, xla_flags: str) -> str:
     """The XLA_FLAGS value a run of `cfg` starts JAX with: `xla_flags` plus what `deterministic`
     and `triton_gemm` ask for (experiments.run sets it before JAX starts)."""
-    if cfg.deterministic:
-        xla_flags = with_xla_flag(xla_flags, DETERMINISTIC_FLAG)
-    if not cfg.triton_gemm:
-        xla_flags = with_xla_flag(xla_flags, NO_TRITON_GEMM_FLAG)
+    for _, flag in required_xla_flags(cfg):
+        xla_flags = with_xla_flag(xla_flags, flag)
     return xla_flags
 
 
-def _flag_value(xla_flags: str, name: str) -> str | None:
-    """The last value `xla_flags` gives flag `name` (a bare --name is "true"), None if none."""
+def has_xla_flag(xla_flags: str, flag: str) -> bool:
+    """True if `xla_flags` sets `flag`'s boolean value (--name=true|false) last: a bare --name
+    and 1 count as true, 0 as false."""
+    name, value = flag.split("=", 1)
+    truth = {"true": "true", "1": "true", "false": "false", "0": "false"}
     values = [
-        f.split("=", 1)[1] if "=" in f else "true"
+        f.split("=", 1)[1].lower() if "=" in f else "true"
         for f in xla_flags.split()
         if f.split("=")[0] == name
     ]
-    return values[-1].lower() if values else None
+    return bool(values) and truth.get(values[-1]) == value
 
 
 def has_deterministic_flag(xla_flags: str) -> bool:
     """True if `xla_flags` turns XLA's deterministic GPU ops on (its last setting wins)."""
-    return _flag_value(xla_flags, _DETERMINISTIC_NAME) in ("true", "1")
+    return has_xla_flag(xla_flags, DETERMINISTIC_FLAG)
 
 
 def has_no_triton_gemm_flag(xla_flags: str) -> bool:
     """True if `xla_flags` turns XLA's Triton GEMM emitter off (its last setting wins)."""
-    return _flag_value(xla_flags, _TRITON_GEMM_NAME) in ("false", "0")
+    return has_xla_flag(xla_flags, NO_TRITON_GEMM_FLAG)

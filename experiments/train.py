@@ -492,14 +492,8 @@ def check_xla_flags(cfg: config_lib.RunConfig, backend: str | None = None) -> No
     if (backend or jax.default_backend()) == "cpu":
         return
     flags = os.environ.get("XLA_FLAGS", "")
-    wanted = [
-        (cfg.deterministic, config_lib.has_deterministic_flag, "deterministic=true",
-         config_lib.DETERMINISTIC_FLAG),
-        (not cfg.triton_gemm, config_lib.has_no_triton_gemm_flag, "triton_gemm=false",
-         config_lib.NO_TRITON_GEMM_FLAG),
-    ]  # fmt: skip
-    for asked, has, key, flag in wanted:
-        if asked and not has(flags):
+    for key, flag in config_lib.required_xla_flags(cfg):
+        if not config_lib.has_xla_flag(flags, flag):
             raise config_lib.ConfigError(
                 f"{key}: XLA_FLAGS lacks {flag}, which must be set before JAX starts "
                 "(python -m experiments.run sets it; in your own process, set the environment "

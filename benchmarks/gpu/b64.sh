@@ -89,6 +89,8 @@
 source benchmarks/gpu/setup.sh
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 FAST="agent.behaviour.joint_imagination=true agent.scan_unroll=2"  # g, h, i and j
+base_flags=${XLA_FLAGS:-}  # k, m and n add their flags to the caller's
+concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT  # m and n
 flagged() {  # CMD...: CMD with XLA_FLAGS's words, unset if none (XLA reads " " as a file name)
   local words
   words=$(echo ${XLA_FLAGS:-})
@@ -107,7 +109,6 @@ train() {  # LIMIT NAME ARGS...: bench_train (2 epochs) with $FAST and ARGS, cut
     out=$OUT/train_point_$name.json 2>&1 | grep -v warp | tail -9
 }
 if [ "$1" = k ]; then
-  base_flags=${XLA_FLAGS:-}
   # (Run 2026-12-24 on an H100 in separate calls: benchmarks/results/profile_b64_xla_*_h100.json,
   # its base profile_b64_cmdbuf_base_h100.json; the unroll_loops flag's is
   # profile_b64_xla_unroll_h100.json: four profiles do not fit one call.)
@@ -119,8 +120,6 @@ if [ "$1" = k ]; then
   exit 0
 fi
 if [ "$1" = m ]; then
-  base_flags=${XLA_FLAGS:-}
-  concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
   # M_LIMITS: the call's second at which each of the four parts is cut off (a shorter loan).
   read -r until1 until2 until3 until4 <<< "${M_LIMITS:-240 410 500 590}"
   XLA_FLAGS="$base_flags" profile $until1 b64_cmdbuf_base trace=false
@@ -135,8 +134,6 @@ if [ "$1" = m ]; then
   exit 0
 fi
 if [ "$1" = n ]; then
-  base_flags=${XLA_FLAGS:-}
-  concurrent=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT
   read -r until1 until2 until3 until4 <<< "${N_LIMITS:-200 330 460 590}"
   for variant in "spec_base $until1 false " "pre_base $until2 true " \
     "spec_concurrent $until3 false $concurrent" "pre_concurrent $until4 true $concurrent"; do
