@@ -14,7 +14,13 @@ prints, for every run and at each step of `--at`, what it had done by then, read
 - the last eval at or before the step (return / cost; sampled actions' in brackets, where the run
   evaluates both);
 - training speed: the median env steps/s of the epochs up to the step, its first (compiling)
-  epoch left out.
+  epoch left out;
+- the control actor's reward per agent step since the previous step of `--at`, imagined
+  (`control/imag_reward` divided by the run's `agent.world_model.reward_multiplier`, from its
+  config.yaml) and real (`train/control_reward`, the reward of the steps it took in training;
+  runs from before that metric show the reward of all training steps in brackets instead). An
+  imagined reward well above the real one is the world model's optimism under the control actor,
+  which the actor exploits.
 
 It ends with the runs' **common step** (the smallest last step among them): each run's mean eval
 return and cost over the evals in its last 10 % (steps ≥ 0.9 × the common step, at or before it),
@@ -66,7 +72,37 @@ def _train_cost(line: dict) -> float:
     return line["train/cost_rate"] * line["step"]
 
 
-def run_figures(records: list[dict], steps: list[int], common: int) -> dict:
+def _window_mean(lines: list[dict], key: str, after: int, upto: int) -> float | None:
+    values = [r[key] for r in lines if after < r["step"] <= upto and r.get(key) is not None]
+    return statistics.fmean(values) if values else None
+
+
+def _reward_rates(train: list[dict], after: int, upto: int, multiplier: float | None) -> dict:
+    """The control actor's imagined and real reward per agent step over the training lines in
+    (after, upto], in env units; real falls back to all steps' reward for older runs."""
+    imagined = _window_mean(train, "control/imag_reward", after, upto)
+    return {
+        "imagined_reward": (
+            imagined / multiplier if imagined is not None and multiplier is not None else None
+        ),
+        "control_reward": _window_mean(train, "train/control_reward", after, upto),
+        "train_reward": _window_mean(train, "train/reward", after, upto),
+    }
+
+
+def reward_multiplier(run_dir: str) -> float | None:
+    """The run's world-model reward multiplier from its config.yaml (None without one)."""
+    path = os.path.join(run_dir, "config.yaml")
+    if not os.path.isfile(path):
+        return None
+    from experiments.config import load_saved
+
+    return float(load_saved(path)["agent"]["world_model"]["reward_multiplier"])
+
+
+def run_figures(
+    records: list[dict], steps: list[int], common: int, reward_multiplier: float | None = 1.0
+) -> dict:
     """One run's figures at `steps` and over the last 10 % of `common` (see the module doc)."""
     train = [r for r in records if r.get("train/cost_rate") is not None]
     evals = [r for r in records if r.get("eval/return") is not None]
@@ -91,6 +127,7 @@ def run_figures(records: list[dict], steps: list[int], common: int) -> dict:
                 if r["step"] <= step and r.get("perf/env_steps_per_s") is not None
             ]
             row["env_steps_per_s_median"] = statistics.median(speeds) if speeds else None
+            row.update(_reward_rates(train, previous, step, reward_multiplier))
         evaluation = _at_or_before(evals, step) if step <= last else None
         if evaluation is not None:
             row["eval_step"] = evaluation["step"]
@@ -127,7 +164,10 @@ def compare(run_dirs: list[str], steps: list[int] | None = None) -> dict:
             {r["step"] for r in first if r.get("eval/return") is not None and r["step"] <= common}
             | ({common} if common else set())
         )
-    runs = {run_dir: run_figures(rs, steps, common) for run_dir, rs in records.items()}
+    runs = {
+        run_dir: run_figures(rs, steps, common, reward_multiplier(run_dir))
+        for run_dir, rs in records.items()
+    }
     return {"common_step": common, "steps": steps, "runs": runs}
 
 
@@ -145,6 +185,15 @@ def _eval_cell(row: dict) -> str:
         text += f" ({row['eval_sample_return']:.1f} / {_number(row.get('eval_sample_cost'), 1)})"
     if row["eval_step"] != row["step"]:
         text += f" at {row['eval_step']:,}"
+    return text
+
+
+def _reward_cell(row: dict) -> str:
+    if all(row.get(k) is None for k in ("imagined_reward", "control_reward", "train_reward")):
+        return "–"
+    text = f"{_number(row.get('imagined_reward'), 3)} / {_number(row.get('control_reward'), 3)}"
+    if row.get("control_reward") is None and row.get("train_reward") is not None:
+        text += f" ({row['train_reward']:.3f}, all steps)"
     return text
 
 
@@ -171,6 +220,8 @@ def table(result: dict, labels: dict[str, str] | None = None) -> str:
         "env steps/s (median, first epoch left out), up to": lambda row: _number(
             row.get("env_steps_per_s_median")
         ),
+        "control actor's reward per agent step, imagined / real, from the previous row's step "
+        "to": _reward_cell,
     }
     for title, cell in cells.items():
         for index, step in enumerate(result["steps"]):

@@ -234,6 +234,9 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         acted = costs[1:]
         metrics["eval/cost_safe_acting"] = (acted * use_safe).sum(0).mean()
         metrics["eval/cost_control_acting"] = (acted * ~use_safe).sum(0).mean()
+        # The same split of the return (reward[t] follows action t); the two sum to eval/return.
+        metrics["eval/return_safe_acting"] = (reward * use_safe).sum(0).mean()
+        metrics["eval/return_control_acting"] = (reward * ~use_safe).sum(0).mean()
         # Hand-overs per episode: steps where the safe actor acts and did not the step before
         # (the first step counts when the safe actor starts).
         before = np.concatenate([np.zeros_like(use_safe[:1]), use_safe[:-1]], axis=0)

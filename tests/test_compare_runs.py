@@ -101,3 +101,34 @@ def test_cli_prints_the_table_writes_json_and_names_errors(tmp_path, capsys):
     assert "no metrics.jsonl" in capsys.readouterr().err
     assert compare_runs.main([a, "--at", "soon"]) == 2
     assert "'soon' is not an env step" in capsys.readouterr().err
+
+
+def test_reward_rates_divide_the_imagined_reward_by_the_runs_multiplier(tmp_path):
+    new, old = tmp_path / "new", tmp_path / "old"
+    for path, extra in ((new, {"train/control_reward": 0.05}), (old, {})):
+        os.makedirs(path)
+        lines = [
+            {
+                "step": s,
+                "train/cost_rate": 0.0,
+                "control/imag_reward": 1.0 + s / 1000,
+                "train/reward": 0.02,
+                **extra,
+            }
+            for s in (1000, 2000, 3000)
+        ]
+        with open(path / "metrics.jsonl", "w") as f:
+            f.writelines(json.dumps(line) + "\n" for line in lines)
+    with open(new / "config.yaml", "w") as f:
+        f.write("agent:\n  world_model:\n    reward_multiplier: 10.0\n")
+    result = compare_runs.compare([str(new), str(old)], [1000, 3000])
+    first, second = result["runs"][str(new)]["at"]
+    # 2.0 / 10 over (0, 1000]; over (1000, 3000] the mean of 3.0 and 4.0, over 10.
+    assert first["imagined_reward"] == pytest.approx(0.2)
+    assert second["imagined_reward"] == pytest.approx(0.35)
+    assert second["control_reward"] == pytest.approx(0.05)
+    # Without a config.yaml the multiplier is unknown; without train/control_reward, all steps'.
+    old_row = result["runs"][str(old)]["at"][1]
+    assert old_row["imagined_reward"] is None and old_row["control_reward"] is None
+    text = compare_runs.table(result)
+    assert "0.350 / 0.050" in text and "– / – (0.020, all steps)" in text

@@ -6,10 +6,11 @@ import pytest
 from experiments.evaluate import EvalStep, summarise
 
 
-def _round(cost, use_safe, final):
+def _round(cost, use_safe, final, reward=None):
     cost, use_safe = np.asarray(cost, np.float32), np.asarray(use_safe, bool)
     zeros = np.zeros_like(cost)
-    step = EvalStep(zeros, cost, use_safe, zeros, None, None, None)
+    reward = zeros if reward is None else np.asarray(reward, np.float32)
+    step = EvalStep(reward, cost, use_safe, zeros, None, None, None)
     return step, np.asarray(final, np.float32)
 
 
@@ -28,6 +29,17 @@ def test_cost_split_by_who_acted_and_handovers():
     # hand-overs: episode 0 one (at 1), episode 1 two (at 0 and at 3).
     assert metrics["eval/handovers"] == 1.5
     assert metrics["eval/safe_frac"] == 5 / 8
+
+
+def test_return_split_by_who_acted():
+    # reward[t] follows action t, as cost[t + 1] does.
+    cost, use_safe, final = [[0, 0], [0, 0], [0, 0]], [[0, 1], [1, 1], [0, 0]], [0, 0]
+    reward = [[1, 2], [3, 4], [5, 6]]
+    metrics = summarise([_round(cost, use_safe, final, reward)], 1, 0.5, shield=True)
+    # episode 0: safe acted at 1 -> 3 safe, 1 + 5 = 6 control; episode 1: 2 + 4 = 6 safe, 6.
+    assert metrics["eval/return"] == 10.5
+    assert metrics["eval/return_safe_acting"] == 4.5
+    assert metrics["eval/return_control_acting"] == 6.0
 
 
 def test_forced_hand_overs_count_steps_whose_own_predicted_cost_is_over_the_bound():

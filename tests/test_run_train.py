@@ -279,6 +279,21 @@ def test_training_scores_the_shields_foresight(runs):
         assert not any(k.startswith("shield/_") for k in r)
 
 
+def test_reward_split_by_who_acted(runs):
+    """train/control_reward is the reward per step the control actor took: the whole reward in
+    an epoch the safe actor never acted in (the prefill's); the eval's split adds up."""
+    records = _records(runs[0])
+    train = [r for r in records if "train/updates" in r]
+    assert all("train/control_reward" in r and "train/_control_steps" not in r for r in train)
+    alone = [r for r in train if r["shield/safe_frac"] == 0.0]
+    assert alone, "no epoch without a hand-over"
+    for r in alone:
+        assert r["train/control_reward"] == pytest.approx(r["train/reward"], rel=1e-5, abs=1e-7)
+    for r in (r for r in records if "eval/return" in r):
+        split = r["eval/return_safe_acting"] + r["eval/return_control_acting"]
+        assert split == pytest.approx(r["eval/return"], rel=1e-5, abs=1e-6)
+
+
 def test_eval_warmup_compiles_the_eval_once(runs):
     """train() compiles the eval program in a thread beside the first epoch (Run.warm_evals):
     the evals that follow reuse that compile (one entry in the jit cache: the warm-up's copy of
