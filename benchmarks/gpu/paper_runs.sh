@@ -102,6 +102,16 @@
 # measured". Add ",triton_gemm=false" to the run's overrides: the same numbers to rounding, the
 # updates' compile 108 -> 64 s and the shield 12 % faster on that H100, update time unchanged.
 # S = budget - 200 still. With less of a loan: b64.sh o, the same flag in bench_train's loop.)
+# (2026-12-24, sixth session: the run above with ",triton_gemm=false", named nvidia-h200 after
+# nvidia-h100-x1 got no machine; an H200, S=1560, `poll 560`, `finish 470`; 1,774 s held:
+# results/point_circle1_1e6_seed1_schedule_notriton_h200/. 1,003,520 env steps in 1,425 s of
+# epochs (median 820 env steps/s), eval 30.5 / 0 at 302k, then 4.6-9.7, final 7.4 / 0.5;
+# training cost 12,518. The flag bought nothing in training (first epoch 199 s against 127-142 s
+# without it): leave it out. Seed 1 fails under every rule tried.)
+# Next candidates: seed 3 of the schedule settings (seed=3, no triton_gemm; a third seed for a
+# mean), which also logs train/control_reward and eval/return_control_acting (new: the control
+# actor's real reward beside its imagined one); or the shield-off pair of seed 2's best run
+# (point_circle1:control with the same overrides), the missing shield-off run at 1e6.
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
