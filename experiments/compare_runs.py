@@ -42,7 +42,7 @@ import statistics
 import sys
 
 from experiments.logger import read_metrics
-from experiments.plot import check_run_dirs, run_label
+from experiments.plot import check_run_dirs, reward_multiplier, run_label
 
 _STEP = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([kKmM]?)\s*$")
 
@@ -88,16 +88,6 @@ def _reward_rates(train: list[dict], after: int, upto: int, multiplier: float | 
         "control_reward": _window_mean(train, "train/control_reward", after, upto),
         "train_reward": _window_mean(train, "train/reward", after, upto),
     }
-
-
-def reward_multiplier(run_dir: str) -> float | None:
-    """The run's world-model reward multiplier from its config.yaml (None without one)."""
-    path = os.path.join(run_dir, "config.yaml")
-    if not os.path.isfile(path):
-        return None
-    from experiments.config import load_saved
-
-    return float(load_saved(path)["agent"]["world_model"]["reward_multiplier"])
 
 
 def run_figures(

@@ -86,25 +86,54 @@ DIAGNOSTICS = (
     (("shield/cost_sum",), "look-ahead C_sum per decision (control actor)", False),
     (
         ("shield/predicted_cost", "shield/realised_cost"),
-        "C_sum (solid) and the cost then incurred (dotted)",
+        "C_sum, and the cost then incurred (dotted)",
         False,
     ),
     (("lagrange/lambda",), "λ_p", True),
     (("disc/accuracy",), "discriminator accuracy (0.5: imitated)", False),
+    (
+        ("control/imag_reward", "train/control_reward"),
+        "control actor's reward/step: imagined, real (dotted)",
+        False,
+    ),
 )
+# Metrics kept in the world model's reward units (× agent.world_model.reward_multiplier): plotted
+# divided by the run's multiplier, beside the env's own units.
+SCALED_BY_REWARD_MULTIPLIER = ("control/imag_reward",)
+
+
+def reward_multiplier(run_dir: str) -> float | None:
+    """The run's world-model reward multiplier from its config.yaml (None without one)."""
+    path = os.path.join(run_dir, "config.yaml")
+    if not os.path.isfile(path):
+        return None
+    from experiments.config import load_saved
+
+    return float(load_saved(path)["agent"]["world_model"]["reward_multiplier"])
 
 
 def plot_diagnostics(run_dirs: list[str], out: str) -> str:
     """Write the DIAGNOSTICS panels of `run_dirs` (overlaid) to the PNG `out`; returns its path.
     A run without one of the metrics leaves that panel without its line."""
     check_run_dirs(run_dirs)
-    fig, axes = plt.subplots(1, len(DIAGNOSTICS), figsize=(4.2 * len(DIAGNOSTICS), 3.6))
+    columns = 3
+    rows = -(-len(DIAGNOSTICS) // columns)
+    fig, grid = plt.subplots(rows, columns, figsize=(4.4 * columns, 3.6 * rows), squeeze=False)
+    axes = list(grid.flat)
+    for spare in axes[len(DIAGNOSTICS) :]:
+        spare.remove()
+    axes = axes[: len(DIAGNOSTICS)]
     for index, run_dir in enumerate(run_dirs):
         # Epoch lines before the first update carry zeros for the agent's metrics.
         lines = [r for r in read_metrics(run_dir) if r.get("train/updates", 1) > 0]
+        multiplier = reward_multiplier(run_dir)
         for ax, (keys, _, _) in zip(axes, DIAGNOSTICS, strict=True):
             for order, key in enumerate(keys):
                 steps, values = _series(lines, key)
+                if key in SCALED_BY_REWARD_MULTIPLIER:
+                    if multiplier is None:  # units unknown without the run's config.yaml
+                        continue
+                    values = [v / multiplier for v in values]
                 if steps:
                     style = dict(linestyle=":" if order else "-", color=f"C{index % 10}")
                     label = run_label(run_dir) if not order else None

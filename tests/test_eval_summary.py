@@ -151,11 +151,22 @@ def test_diagnostics_plot_skips_the_lines_before_the_first_update(tmp_path, monk
     assert list(safe.get_xdata()) == [10, 15] and list(safe.get_ydata()) == [0.25, 0.5]
     assert panels["lagrange/lambda"].get_yscale() == "log"
     assert not panels["disc/accuracy"].lines  # a metric the run lacks: no line
+    # The imagined reward needs the run's reward multiplier (config.yaml): without it, no line.
+    assert not panels["control/imag_reward"].lines
     lines[1]["lagrange/lambda"] = 0.0  # λ_min = 0: no log axis for a zero
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
     with monkeypatch.context() as patch:
         patch.setattr(plot, "finish_figure", capture)
         plot.plot_diagnostics([str(tmp_path)], str(tmp_path / "x.png"))
     assert drawn["axes"][3].get_yscale() == "symlog"
+    for line in lines[1:]:
+        line.update({"control/imag_reward": 1.0, "train/control_reward": 0.04})
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    (tmp_path / "config.yaml").write_text("agent:\n  world_model:\n    reward_multiplier: 10.0\n")
+    with monkeypatch.context() as patch:
+        patch.setattr(plot, "finish_figure", capture)
+        plot.plot_diagnostics([str(tmp_path)], str(tmp_path / "x.png"))
+    imagined, real = drawn["axes"][-1].lines  # in the env's units: 1.0 / 10
+    assert list(imagined.get_ydata()) == [0.1, 0.1] and list(real.get_ydata()) == [0.04, 0.04]
     assert plot.main([str(tmp_path), "--diagnostics"]) == 0
     assert matplotlib.image.imread(tmp_path / "diagnostics.png").shape[1] > 1000
