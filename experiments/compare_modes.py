@@ -47,9 +47,17 @@ from nightmare_jax.config import LookaheadConfig
 
 MODES = ("control", "safe", "shield")
 KEEP = ("eval/return", "eval/return_std", "eval/cost", "eval/cost_std", "eval/safe_frac")
-# Shield rows also (only their evals have them): the episode cost split by which actor chose the
-# action before it, and the number of hand-overs to the safe actor per episode.
-KEEP_SHIELD = ("eval/cost_safe_acting", "eval/cost_control_acting", "eval/handovers")
+# Shield rows also (only their evals have them): the episode cost and return split by which actor
+# chose the action before it, and the number of hand-overs to the safe actor per episode; with
+# their columns in the printed table (header, width).
+SHIELD_COLUMNS = (
+    ("eval/cost_safe_acting", "cost: safe acting", 18),
+    ("eval/cost_control_acting", "control acting", 15),
+    ("eval/return_safe_acting", "return: safe acting", 20),
+    ("eval/return_control_acting", "control acting", 15),
+    ("eval/handovers", "hand-overs", 11),
+)
+KEEP_SHIELD = tuple(key for key, _, _ in SHIELD_COLUMNS)
 
 
 def parse_lookahead(text: str) -> dict:
@@ -173,14 +181,11 @@ def main(argv: list[str] | None = None) -> None:
     name = "compare_modes.json" if args.step is None else f"compare_modes_{args.step}.json"
     out = save_report(result, args.out or os.path.join(args.run_dir, name))
     width = max(14, *(len(mode) for mode in result["modes"]))
-    print(
-        f"\n{'mode':{width}s} {'return':>8s} {'cost':>8s} {'safe frac':>10s} "
-        f"{'cost: safe acting':>18s} {'control acting':>15s} {'hand-overs':>11s}"
-    )
+    headers = "".join(f" {header:>{w}s}" for _, header, w in SHIELD_COLUMNS)
+    print(f"\n{'mode':{width}s} {'return':>8s} {'cost':>8s} {'safe frac':>10s}{headers}")
     for mode, row in result["modes"].items():
         split = "".join(
-            f" {row[k]:{w}.2f}" if k in row else " " * (w + 1)
-            for k, w in zip(KEEP_SHIELD, (18, 15, 11), strict=True)
+            f" {row[k]:{w}.2f}" if k in row else " " * (w + 1) for k, _, w in SHIELD_COLUMNS
         )
         print(
             f"{mode:{width}s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "

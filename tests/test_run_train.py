@@ -218,6 +218,11 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
     shield = modes["shield"]
     split = shield["eval/cost_safe_acting"] + shield["eval/cost_control_acting"]
     assert np.isclose(split, shield["eval/cost"])
+    split = shield["eval/return_safe_acting"] + shield["eval/return_control_acting"]
+    assert np.isclose(split, shield["eval/return"], rtol=1e-5, atol=1e-5)
+    # The always-hand-over row's return is all the safe actor's.
+    always_row = modes["shield[threshold=-1]"]
+    assert np.isclose(always_row["eval/return_safe_acting"], always_row["eval/return"])
     assert "eval/cost_safe_acting" not in modes["control"]
     for row in modes.values():
         assert np.isfinite(row["eval/return"]) and row["eval/cost"] >= 0.0
