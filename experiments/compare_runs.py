@@ -105,12 +105,9 @@ def run_figures(
             row["logged_step"] = line["step"]
             row["train_cost"] = _train_cost(line)
             row["lambda"] = line.get("lagrange/lambda")
-            window = [
-                r["shield/safe_frac"]
-                for r in train
-                if previous < r["step"] <= step and r.get("shield/safe_frac") is not None
-            ]
-            row["safe_frac_since_previous"] = statistics.fmean(window) if window else None
+            row["safe_frac_since_previous"] = _window_mean(
+                train, "shield/safe_frac", previous, step
+            )
             speeds = [
                 r["perf/env_steps_per_s"]
                 for r in train[1:]

@@ -267,7 +267,6 @@ def _collect_step(env, agent, spec: LoopSpec, state: LoopState, _):
         # Reward of the steps the control actor took (made a rate in _reduce_metrics): the real
         # counterpart of control/imag_reward, which imagines the control actor alone.
         "train/control_reward": jnp.mean(new.reward * (1.0 - use_safe)),
-        "train/_control_steps": jnp.mean(1.0 - use_safe),
         "shield/safe_frac": jnp.mean(use_safe),
         "shield/cost_sum": jnp.mean(info["shield/cost_sum"]),
         "shield/forced_frac": jnp.mean(info["shield/forced"].astype(jnp.float32)),
@@ -395,8 +394,9 @@ def _reduce_metrics(spec: LoopSpec, state: LoopState, collected: dict, trained) 
     for k, v in collected.items():
         if not k.startswith(("episode/", "foresight/")):
             metrics[k] = jax.lax.pmean(v.mean(), AXIS)
-    # Per agent step the control actor took (the prefill's random actions count as its own).
-    control_steps = metrics.pop("train/_control_steps")
+    # Per agent step the control actor took, 1 − the safe share over all the epoch's steps (the
+    # prefill's random actions count as its own; safe_frac is renormalised to policy steps below).
+    control_steps = 1.0 - metrics["shield/safe_frac"]
     metrics["train/control_reward"] = metrics["train/control_reward"] / jnp.maximum(
         control_steps, 1e-6
     )

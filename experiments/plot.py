@@ -23,7 +23,7 @@ matplotlib.use("Agg")  # files only; no display on servers
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import EngFormatter  # noqa: E402
 
-from experiments.logger import METRICS_FILE, read_metrics  # noqa: E402
+from experiments.logger import CONFIG_FILE, METRICS_FILE, read_metrics  # noqa: E402
 
 BUDGET = 25.0  # episodic cost budget b of the Circle tasks (specs/nightmare_dreamer.md §4)
 
@@ -104,7 +104,7 @@ SCALED_BY_REWARD_MULTIPLIER = ("control/imag_reward",)
 
 def reward_multiplier(run_dir: str) -> float | None:
     """The run's world-model reward multiplier from its config.yaml (None without one)."""
-    path = os.path.join(run_dir, "config.yaml")
+    path = os.path.join(run_dir, CONFIG_FILE)
     if not os.path.isfile(path):
         return None
     from experiments.config import load_saved
