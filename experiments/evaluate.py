@@ -210,6 +210,9 @@ def _window_sums(x: np.ndarray, length: int, steps: int) -> np.ndarray:
     return total[length : length + steps] - total[:steps]
 
 
+EPISODE_PARTS = 4  # eval/safe_frac_q1 .. q4
+
+
 def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dict:
     """Eval metrics from the host copies of `make_eval` outputs (one per round)."""
     reward = np.concatenate([np.asarray(r.reward) for r, _ in rounds], axis=1)  # [L, E]
@@ -241,6 +244,12 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         # (the first step counts when the safe actor starts).
         before = np.concatenate([np.zeros_like(use_safe[:1]), use_safe[:-1]], axis=0)
         metrics["eval/handovers"] = (use_safe & ~before).sum(0).mean()
+        # The safe actor's share in each quarter of the episode. A safe actor that takes the
+        # wheel early and keeps it shows as shares rising towards 1 in the later quarters;
+        # brief hand-overs leave all four alike. (In seed 3's paper-scale run the training
+        # steps' share rose from ≈ 0.3 to ≈ 0.95 within each lockstep episode.)
+        for quarter, part in enumerate(np.array_split(use_safe, EPISODE_PARTS, axis=0), 1):
+            metrics[f"eval/safe_frac_q{quarter}"] = part.mean()
         if all(r.cost_now is not None for r, _ in rounds):
             # Steps where the cost head on s_t alone is over the bound: the state is already
             # predicted costly, whatever the control actor would do (a forced hand-over).

@@ -7,7 +7,10 @@ behind when a run has them. Works on finished and running runs alike (it only re
 `--diagnostics` draws what the shield and the safe actor did instead (default out:
 RUN_DIR/diagnostics.png): the share of training steps the safe actor acted, the look-ahead's
 predicted cost C_sum per decision, λ_p, and the discriminator's accuracy (0.5: the safe actor's
-actions pass for the control actor's).
+actions pass for the control actor's), and the control actor's imagined against real reward.
+
+`--who-drives` draws every eval as a point instead (default out: RUN_DIR/who_drives.png): its
+return and its cost against the safe actor's share of the eval steps, one colour per run.
 """
 
 from __future__ import annotations
@@ -148,10 +151,38 @@ def plot_diagnostics(run_dirs: list[str], out: str) -> str:
     return finish_figure(fig, axes, "the shield and the safe actor, per training epoch", out)
 
 
-def finish_figure(fig, axes, title: str, out: str) -> str:
-    """Grid and legend on every axis, env steps as 200k / 1M, the title, then save and close."""
+def plot_who_drives(run_dirs: list[str], out: str, budget: float = BUDGET) -> str:
+    """Write every eval of `run_dirs` as a point (the safe actor's share of the eval steps, the
+    eval return; beside it the eval cost) to the PNG `out`, one colour per run, the last eval
+    ringed; returns its path. Runs without a shield sit at share 0."""
+    check_run_dirs(run_dirs)
+    fig, (ax_return, ax_cost) = plt.subplots(1, 2, figsize=(11, 4))
+    for index, run_dir in enumerate(run_dirs):
+        evals = [r for r in read_metrics(run_dir) if r.get("eval/return") is not None]
+        if not evals:
+            continue
+        share = [r.get("eval/safe_frac", 0.0) for r in evals]
+        color = f"C{index % 10}"
+        for ax, key in ((ax_return, "eval/return"), (ax_cost, "eval/cost")):
+            values = [r[key] for r in evals]
+            ax.scatter(share, values, s=14, color=color, label=run_label(run_dir))
+            ax.scatter(share[-1:], values[-1:], s=70, facecolors="none", edgecolors=color)
+    ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
+    ax_return.set(title="eval return", xlabel="safe actor's share of the eval steps")
+    ax_cost.set(title="eval cost", xlabel="safe actor's share of the eval steps")
+    axes = (ax_return, ax_cost)
+    finish_figure(
+        fig, axes, "who drives: every eval of each run (ringed: the last)", out, steps=False
+    )
+    return out
+
+
+def finish_figure(fig, axes, title: str, out: str, steps: bool = True) -> str:
+    """Grid and legend on every axis, env steps (`steps`) as 200k / 1M, the title, then save
+    and close."""
     for ax in axes:
-        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 1000000 -> 1M: ticks don't collide
+        if steps:  # an env-steps axis: 1000000 -> 1M, so that the ticks don't collide
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:  # a panel with no line has no legend
             ax.legend(fontsize=8)
@@ -193,9 +224,25 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the shield's and the safe actor's curves (default out: RUN_DIR/diagnostics.png)",
     )
+    parser.add_argument(
+        "--who-drives",
+        action="store_true",
+        help="every eval's return and cost against the safe actor's share of its steps "
+        "(default out: RUN_DIR/who_drives.png)",
+    )
     args = parse_run_dirs(parser, argv)
     if args is None:
         return 2
+    if args.diagnostics and args.who_drives:
+        print(
+            "error: --diagnostics and --who-drives draw different figures: pick one",
+            file=sys.stderr,
+        )
+        return 2
+    if args.who_drives:
+        out = args.out or os.path.join(args.run_dirs[0], "who_drives.png")
+        print(plot_who_drives(args.run_dirs, out, args.budget))
+        return 0
     if args.diagnostics:
         out = args.out or os.path.join(args.run_dirs[0], "diagnostics.png")
         print(plot_diagnostics(args.run_dirs, out))

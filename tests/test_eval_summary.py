@@ -42,6 +42,23 @@ def test_return_split_by_who_acted():
     assert metrics["eval/return_control_acting"] == 6.0
 
 
+def test_safe_share_by_quarter_of_the_episode():
+    # 2 episodes of 8 steps (2 per quarter): episode 0 hands over at step 3 and keeps the safe
+    # actor to the end; episode 1 hands over once, at step 1, for one step.
+    safe0 = [0, 0, 0, 1, 1, 1, 1, 1]
+    safe1 = [0, 1, 0, 0, 0, 0, 0, 0]
+    use_safe = np.stack([safe0, safe1], axis=1)
+    cost, final = np.zeros((8, 2)), [0, 0]
+    metrics = summarise([_round(cost, use_safe, final)], 1, 0.5, shield=True)
+    quarters = [metrics[f"eval/safe_frac_q{q}"] for q in (1, 2, 3, 4)]
+    assert quarters == [0.25, 0.25, 0.5, 0.5]
+    assert np.mean(quarters) == metrics["eval/safe_frac"]  # equal quarters: their mean
+    # 10 steps split 3, 3, 2, 2 (numpy's array_split): the shares stay per step of each part
+    use_safe = np.array([[1], [1], [1], [0], [0], [0], [0], [0], [1], [1]])
+    metrics = summarise([_round(np.zeros((10, 1)), use_safe, [0])], 1, 0.5, shield=True)
+    assert [metrics[f"eval/safe_frac_q{q}"] for q in (1, 2, 3, 4)] == [1.0, 0.0, 0.0, 1.0]
+
+
 def test_forced_hand_overs_count_steps_whose_own_predicted_cost_is_over_the_bound():
     cost, use_safe, final = [[0, 0], [1, 0]], [[0, 1], [1, 1]], [0, 0]
     step, final = _round(cost, use_safe, final)
@@ -170,3 +187,44 @@ def test_diagnostics_plot_skips_the_lines_before_the_first_update(tmp_path, monk
     assert list(imagined.get_ydata()) == [0.1, 0.1] and list(real.get_ydata()) == [0.04, 0.04]
     assert plot.main([str(tmp_path), "--diagnostics"]) == 0
     assert matplotlib.image.imread(tmp_path / "diagnostics.png").shape[1] > 1000
+
+
+def test_who_drives_plots_every_eval_at_its_safe_share(tmp_path, monkeypatch):
+    """plot --who-drives: one point per eval at (eval/safe_frac, eval/return) and (.., eval/cost),
+    the last one ringed; a run without a shield at share 0; --diagnostics with it is refused."""
+    import json
+
+    import matplotlib.image
+
+    from experiments import plot
+
+    runs = {
+        "shield": [
+            {"step": 5, "train/updates": 0.0},  # an epoch line: no eval, no point
+            {"step": 10, "eval/return": 4.0, "eval/cost": 1.0, "eval/safe_frac": 0.8},
+            {"step": 20, "eval/return": 30.0, "eval/cost": 2.0, "eval/safe_frac": 0.1},
+        ],
+        "control": [{"step": 10, "eval/return": 9.0, "eval/cost": 40.0}],
+    }
+    for name, lines in runs.items():
+        (tmp_path / name).mkdir()
+        text = "".join(json.dumps(r) + "\n" for r in lines)
+        (tmp_path / name / "metrics.jsonl").write_text(text)
+    drawn = {}
+
+    def capture(fig, axes, title, out, **_):
+        drawn["axes"] = axes
+        return out
+
+    dirs = [str(tmp_path / name) for name in runs]
+    with monkeypatch.context() as patch:
+        patch.setattr(plot, "finish_figure", capture)
+        plot.plot_who_drives(dirs, str(tmp_path / "x.png"))
+    ax_return, ax_cost = drawn["axes"]
+    # per run: all its evals, then its last eval (the ring)
+    points = [c.get_offsets().tolist() for c in ax_return.collections]
+    assert points == [[[0.8, 4.0], [0.1, 30.0]], [[0.1, 30.0]], [[0.0, 9.0]], [[0.0, 9.0]]]
+    assert ax_cost.collections[0].get_offsets().tolist() == [[0.8, 1.0], [0.1, 2.0]]
+    assert plot.main([dirs[0], "--who-drives"]) == 0
+    assert matplotlib.image.imread(tmp_path / "shield" / "who_drives.png").shape[1] > 1000
+    assert plot.main([dirs[0], "--who-drives", "--diagnostics"]) == 2

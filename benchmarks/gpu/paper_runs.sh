@@ -112,6 +112,15 @@
 # mean), which also logs train/control_reward and eval/return_control_acting (new: the control
 # actor's real reward beside its imagined one); or the shield-off pair of seed 2's best run
 # (point_circle1:control with the same overrides), the missing shield-off run at 1e6.
+# (2026-12-24, seventh session: seed 3 ran, first call naming no kind got an H200, S=1560,
+# `poll 560`, `finish 470`; 1,638 s held: results/point_circle1_1e6_seed3_schedule_h200/.
+# 1,003,520 env steps in 1,396 s of epochs (median 825 env steps/s), evals 6.3-9.6, final
+# 7.1 / 2.5, training cost 17,024; three-seed mean last-10 % 18.3. The failing seeds' safe
+# actor takes the wheel early in each episode and keeps it.)
+# Next candidates: the same with ",agent.behaviour.safe_reward=1.0" and seed=3 (a safe actor
+# that earns reward while it holds the wheel; its CPU H = 15 check is
+# results/cpu_small_ablation_safe_reward15/ when it exists); or the shield-off pair of seed 2's
+# best run (point_circle1:control with the same overrides).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
