@@ -12,7 +12,13 @@ seed from its `summary.json` instead (and has no target step count). Writes into
 - `curves.png`: eval return, eval episode cost (with the budget line) and cumulative training cost
   against env steps, the runs overlaid.
 - `<run name>/metrics.jsonl` and `<run name>/config.yaml`: copies of the small per-run files
-  (never checkpoints or replay buffers).
+  (never checkpoints or replay buffers); `--no-copy` leaves them out (runs already kept
+  elsewhere, e.g. under `results/`).
+
+`summary.json`'s comparison also has `spread`: per policy, the n, mean, sample standard
+deviation, min and max over its runs of the last-10 % eval return and cost, the best eval
+return and the training cost (pass one policy's seeds for "mean ± std over seeds"); the CLI
+prints them.
 
 A run's name is its directory's base name (e.g. `shield`, `control`, `random`); its policy comes
 from its config.
@@ -150,6 +156,24 @@ def summarise_run(run_dir: str) -> dict:
 
 
 COMPARED_COSTS = ("last10_eval_cost", "train_cost_total", "train_cost_rate")
+# The figures whose spread over a policy's runs (seeds) `compare` reports under "spread".
+SPREAD_KEYS = ("last10_eval_return", "last10_eval_cost", "best_eval_return", "train_cost_total")
+
+
+def spread(values: list[float | None]) -> dict | None:
+    """n, mean, sample standard deviation (None for one value), min and max of the values that
+    are not None; None when there are none."""
+    values = [float(v) for v in values if v is not None]
+    if not values:
+        return None
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else None
+    return {
+        "n": len(values),
+        "mean": float(np.mean(values)),
+        "std": std,
+        "min": min(values),
+        "max": max(values),
+    }
 
 
 def _flat(config: dict, prefix: str = "") -> dict:
@@ -214,6 +238,12 @@ def compare(runs: dict[str, dict], configs: dict[str, dict] | None = None) -> di
         return _mean([s[key] for s in groups.get(policy, [])])
 
     out: dict = {"seeds": {p: sorted(s["seed"] for s in g) for p, g in groups.items()}}
+    # Over each policy's runs (seeds, or variants when they are passed together): the figures
+    # a table of "mean ± std over n seeds" needs. Runs of different lengths count alike.
+    out["spread"] = {
+        policy: {key: spread([s[key] for s in group]) for key in SPREAD_KEYS}
+        for policy, group in groups.items()
+    }
     shield_return = mean("shield", "last10_eval_return")
     random_return = mean("random", "last10_eval_return")
     if shield_return is not None and random_return is not None:
@@ -283,6 +313,7 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str | Non
         runs_per_pair[(policy, seed)] = runs_per_pair.get((policy, seed), 0) + 1
     variant = [runs_per_pair[pair] > 1 for pair in pairs]
     colours = line_colours(policies, variant)
+    bands = False  # a ± std band drawn: the title says what it is
     for index, (run_dir, cfg) in enumerate(zip(run_dirs, configs, strict=True)):
         records = read_metrics(run_dir)
         name, policy = _name(run_dir), policies[index]
@@ -303,6 +334,7 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str | Non
                 low = np.asarray(values) - np.asarray(std)
                 high = np.asarray(values) + np.asarray(std)
                 ax.fill_between(steps, low, high, color=line["color"], alpha=0.12, linewidth=0)
+                bands = True
         steps, rate = _series(records, "train/cost_rate")
         if steps:
             ax_train.plot(steps, np.asarray(rate) * np.asarray(steps), **line)
@@ -310,7 +342,8 @@ def plot(run_dirs: list[str], out: str, budget: float = BUDGET, title: str | Non
     ax_return.set(title="eval episodic return", xlabel="env steps", ylabel="return")
     ax_cost.set(title="eval episodic cost", xlabel="env steps", ylabel="cost per 500-step episode")
     ax_train.set(title="cumulative training cost (all envs)", xlabel="env steps", ylabel="cost")
-    title = f"{title}: eval mean (± std over the eval episodes of one run)"
+    # Bands only where a policy has one seed: several seeds' bands would hide each other.
+    title = f"{title}: eval mean" + (" (± std over the eval episodes of one run)" if bands else "")
     return finish_figure(fig, axes, title, out)
 
 
@@ -321,6 +354,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--title", default=None, help="what the runs are, for the plot (default: their env names)"
     )
+    parser.add_argument(
+        "--no-copy",
+        action="store_true",
+        help="write only summary.json and curves.png, without copies of the runs' files",
+    )
     args = parse_run_dirs(parser, argv)
     if args is None:
         return 2
@@ -330,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
         name = _name(run_dir)
         runs[name] = summarise_run(run_dir)
         configs[name] = _config(run_dir)
+        if args.no_copy:
+            continue
         dest = os.path.join(args.out, name)
         os.makedirs(dest, exist_ok=True)
         for file in (METRICS_FILE, CONFIG_FILE, SUMMARY_FILE):
@@ -342,7 +382,18 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(summary, f, indent=2)
     print(plot(args.run_dirs, os.path.join(args.out, "curves.png"), args.budget, args.title))
     print(json.dumps(summary["comparison"], indent=2))
+    for policy, figures in summary["comparison"]["spread"].items():
+        print(f"{policy}: " + "; ".join(_spread_text(k, v) for k, v in figures.items() if v))
     return 0
+
+
+def _spread_text(key: str, figures: dict) -> str:
+    """'last10_eval_return 18.3 ± 19.2 (n 3, 7.1–40.4)'; no ± for a single run."""
+    std = f" ± {figures['std']:.3g}" if figures["std"] is not None else ""
+    return (
+        f"{key} {figures['mean']:.4g}{std} "
+        f"(n {figures['n']}, {figures['min']:.4g}–{figures['max']:.4g})"
+    )
 
 
 if __name__ == "__main__":

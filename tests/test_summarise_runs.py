@@ -163,3 +163,37 @@ def test_default_title_names_the_runs_envs():
     assert summarise_runs.default_title(configs) == "car_circle1, point_circle1"
     assert summarise_runs.default_title([{"env": {"name": "car_circle1"}}] * 2) == "car_circle1"
     assert summarise_runs.default_title([{}]) == "runs"
+
+
+def test_spread_over_seeds_and_no_copy(tmp_path):
+    """comparison.spread: n / mean / sample std / min / max per policy; --no-copy writes only
+    summary.json and curves.png."""
+    dirs = [
+        _run(tmp_path, "s0", "shield", 0, [(1000, 10.0, 4.0)], 0.02),
+        _run(tmp_path, "s1", "shield", 1, [(1000, 6.0, 2.0)], 0.04),
+        _run(tmp_path, "s2", "shield", 2, [(1000, 2.0, 0.0)], 0.03),
+        _run(tmp_path, "c0", "control", 0, [(1000, 8.0, 20.0)], 0.05),
+    ]
+    out = tmp_path / "results"
+    assert summarise_runs.main([*dirs, "--out", str(out), "--no-copy"]) == 0
+    spread = json.loads((out / "summary.json").read_text())["comparison"]["spread"]
+    ret = spread["shield"]["last10_eval_return"]
+    assert ret == {"n": 3, "mean": 6.0, "std": pytest.approx(4.0), "min": 2.0, "max": 10.0}
+    assert spread["shield"]["train_cost_total"]["mean"] == pytest.approx(30.0)
+    assert spread["control"]["last10_eval_cost"]["std"] is None  # one run: no deviation
+    assert sorted(p.name for p in out.iterdir()) == ["curves.png", "summary.json"]
+    assert summarise_runs.spread([None]) is None
+
+
+def test_plot_title_names_the_std_band_only_when_one_is_drawn(tmp_path, monkeypatch):
+    titles = []
+    monkeypatch.setattr(summarise_runs, "finish_figure", lambda f, a, t, out: titles.append(t))
+    one = _run(tmp_path, "one", "shield", 0, [], 0.02)
+    evals = {"step": 1000, "eval/return": 10.0, "eval/cost": 4.0}
+    evals.update({"eval/return_std": 1.0, "eval/cost_std": 2.0})
+    with open(f"{one}/metrics.jsonl", "a") as f:
+        f.write(json.dumps(evals) + "\n")
+    two = _run(tmp_path, "two", "shield", 1, [(1000, 6.0, 2.0)], 0.04)
+    summarise_runs.plot([one], str(tmp_path / "a.png"), title="t")
+    summarise_runs.plot([one, two], str(tmp_path / "b.png"), title="t")  # two seeds: no bands
+    assert titles == ["t: eval mean (± std over the eval episodes of one run)", "t: eval mean"]
