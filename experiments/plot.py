@@ -170,11 +170,8 @@ def plot_who_drives(run_dirs: list[str], out: str, budget: float = BUDGET) -> st
     ax_cost.axhline(budget, color="k", linestyle="--", linewidth=1, label=f"budget {budget:g}")
     ax_return.set(title="eval return", xlabel="safe actor's share of the eval steps")
     ax_cost.set(title="eval cost", xlabel="safe actor's share of the eval steps")
-    axes = (ax_return, ax_cost)
-    finish_figure(
-        fig, axes, "who drives: every eval of each run (ringed: the last)", out, steps=False
-    )
-    return out
+    title = "who drives: every eval of each run (ringed: the last)"
+    return finish_figure(fig, (ax_return, ax_cost), title, out, steps=False)
 
 
 def finish_figure(fig, axes, title: str, out: str, steps: bool = True) -> str:
