@@ -248,8 +248,9 @@ def summarise(rounds: list, horizon: int, threshold: float, shield: bool) -> dic
         # wheel early and keeps it shows as shares rising towards 1 in the later quarters;
         # brief hand-overs leave all four alike. (In seed 3's paper-scale run the training
         # steps' share rose from ≈ 0.3 to ≈ 0.95 within each lockstep episode.)
-        for quarter, part in enumerate(np.array_split(use_safe, EPISODE_PARTS, axis=0), 1):
-            metrics[f"eval/safe_frac_q{quarter}"] = part.mean()
+        if use_safe.shape[0] >= EPISODE_PARTS:  # (fewer steps would leave a quarter empty)
+            for quarter, part in enumerate(np.array_split(use_safe, EPISODE_PARTS, axis=0), 1):
+                metrics[f"eval/safe_frac_q{quarter}"] = part.mean()
         if all(r.cost_now is not None for r, _ in rounds):
             # Steps where the cost head on s_t alone is over the bound: the state is already
             # predicted costly, whatever the control actor would do (a forced hand-over).

@@ -57,6 +57,9 @@ def test_safe_share_by_quarter_of_the_episode():
     use_safe = np.array([[1], [1], [1], [0], [0], [0], [0], [0], [1], [1]])
     metrics = summarise([_round(np.zeros((10, 1)), use_safe, [0])], 1, 0.5, shield=True)
     assert [metrics[f"eval/safe_frac_q{q}"] for q in (1, 2, 3, 4)] == [1.0, 0.0, 0.0, 1.0]
+    # Fewer steps than quarters: no quarter metrics (rather than NaN from an empty one).
+    metrics = summarise([_round(np.zeros((3, 1)), np.ones((3, 1)), [0])], 1, 0.5, shield=True)
+    assert not any(k.startswith("eval/safe_frac_q") for k in metrics)
 
 
 def test_forced_hand_overs_count_steps_whose_own_predicted_cost_is_over_the_bound():

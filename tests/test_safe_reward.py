@@ -66,3 +66,27 @@ def test_agent_update_with_the_reward_term_runs_and_differs():
     assert all(np.isfinite(float(v)) for v in metrics.values())
     assert "safe/reward_return" in metrics
     assert max_change(new.safe_actor.params, old.safe_actor.params) > 0
+
+
+@pytest.mark.slow
+def test_the_reward_term_in_the_joint_imagination_update():
+    """The paper-scale settings' path: joint_imagination with safe_reward > 0 runs, logs the safe
+    actor's reward return, moves the safe actor elsewhere than without the term, and leaves
+    the control actor's update as it is without it."""
+    base = tiny_config()
+    joint = dataclasses.replace(base.behaviour, joint_imagination=True)
+    with_reward = dataclasses.replace(joint, safe_reward=1.0)
+    agent = Agent(dataclasses.replace(base, behaviour=with_reward))
+    plain = Agent(dataclasses.replace(base, behaviour=joint))
+    state = agent.init(jax.random.key(0))
+    batch = synthetic_batch(agent.config, jax.random.key(1))
+    posterior = jax.jit(agent.observe)(
+        state, batch["image"], batch["action"], batch["is_first"], jax.random.key(2)
+    )
+    keys = jax.random.key(3), jax.random.key(4)
+    new, metrics = jax.jit(agent.update_actors_jointly)(state, posterior, *keys, batch)
+    old, _ = jax.jit(plain.update_actors_jointly)(state, posterior, *keys, batch)
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    assert "safe/reward_return" in metrics
+    assert max_change(new.safe_actor.params, old.safe_actor.params) > 0
+    assert max_change(new.control_actor.params, old.control_actor.params) < 1e-6

@@ -118,9 +118,12 @@
 # 7.1 / 2.5, training cost 17,024; three-seed mean last-10 % 18.3. The failing seeds' safe
 # actor takes the wheel early in each episode and keeps it.)
 # Next candidates: the same with ",agent.behaviour.safe_reward=1.0" and seed=3 (a safe actor
-# that earns reward while it holds the wheel; its CPU H = 15 check is
-# results/cpu_small_ablation_safe_reward15/ when it exists); or the shield-off pair of seed 2's
-# best run (point_circle1:control with the same overrides).
+# that earns reward while it holds the wheel; its CPU H = 15 check with the same two-stage
+# shield, results/cpu_small_ablation_safe_reward15/, cut the training cost 0.54x and 0.27x and
+# the safe actor's second-half share from 69 / 45 % to 16 / 16 % in two seeds):
+#   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=3,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true,agent.behaviour.safe_reward=1.0" \
+#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
+# or the shield-off pair of seed 2's best run (point_circle1:control with the same overrides).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
