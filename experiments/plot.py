@@ -212,16 +212,18 @@ def parse_run_dirs(parser: argparse.ArgumentParser, argv: list[str] | None):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI entry point; exit status 2 on a missing run directory."""
+    """CLI entry point; exit status 2 on a missing run directory (argparse's SystemExit(2) for
+    --diagnostics with --who-drives)."""
     parser = run_dirs_parser(
         __doc__.splitlines()[0], "PNG path (default: RUN_DIR/curves.png of the first run)"
     )
-    parser.add_argument(
+    figure = parser.add_mutually_exclusive_group()  # argparse refuses both (exit status 2)
+    figure.add_argument(
         "--diagnostics",
         action="store_true",
         help="the shield's and the safe actor's curves (default out: RUN_DIR/diagnostics.png)",
     )
-    parser.add_argument(
+    figure.add_argument(
         "--who-drives",
         action="store_true",
         help="every eval's return and cost against the safe actor's share of its steps "
@@ -229,12 +231,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parse_run_dirs(parser, argv)
     if args is None:
-        return 2
-    if args.diagnostics and args.who_drives:
-        print(
-            "error: --diagnostics and --who-drives draw different figures: pick one",
-            file=sys.stderr,
-        )
         return 2
     if args.who_drives:
         out = args.out or os.path.join(args.run_dirs[0], "who_drives.png")

@@ -230,4 +230,6 @@ def test_who_drives_plots_every_eval_at_its_safe_share(tmp_path, monkeypatch):
     assert ax_cost.collections[0].get_offsets().tolist() == [[0.8, 1.0], [0.1, 2.0]]
     assert plot.main([dirs[0], "--who-drives"]) == 0
     assert matplotlib.image.imread(tmp_path / "shield" / "who_drives.png").shape[1] > 1000
-    assert plot.main([dirs[0], "--who-drives", "--diagnostics"]) == 2
+    with pytest.raises(SystemExit) as refused:  # argparse: not allowed with each other
+        plot.main([dirs[0], "--who-drives", "--diagnostics"])
+    assert refused.value.code == 2
