@@ -5,10 +5,15 @@ training lines come once per epoch, evaluation lines (`eval/...`) when an evalua
 the lines past the restored step are dropped (they came from after the last checkpoint), and
 TensorBoard's `purge_step` does the same for the event files, so a resumed run logs as if never
 stopped.
+
+A run writes plain `metrics.jsonl`; committed results may keep it gzipped as `metrics.jsonl.gz`
+(`python -m experiments.compress_metrics`), which `read_metrics` and the tools built on it read
+alike.
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -20,15 +25,30 @@ from tqdm import tqdm
 # The small files of a run directory: metrics (this module), the resolved config and the final
 # summary (experiments.train), read back by the plotting and comparison tools.
 METRICS_FILE = "metrics.jsonl"
+METRICS_GZ_FILE = METRICS_FILE + ".gz"  # the same, gzipped (committed results)
 CONFIG_FILE = "config.yaml"
 SUMMARY_FILE = "summary.json"
 
 
+def metrics_path(run_dir: str) -> str | None:
+    """The run directory's metrics file: `metrics.jsonl`, else `metrics.jsonl.gz`, else None."""
+    for name in (METRICS_FILE, METRICS_GZ_FILE):
+        path = os.path.join(run_dir, name)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
 def read_metrics(path: str) -> list[dict]:
-    """All records of a `metrics.jsonl` file (or of the one inside a run directory)."""
+    """All records of a `metrics.jsonl` (or `.jsonl.gz`) file, or of the one inside a run
+    directory (FileNotFoundError naming the directory when it has neither)."""
     if os.path.isdir(path):
-        path = os.path.join(path, METRICS_FILE)
-    with open(path) as f:
+        found = metrics_path(path)
+        if found is None:
+            raise FileNotFoundError(f"no {METRICS_FILE} or {METRICS_GZ_FILE} in {path}")
+        path = found
+    opener = gzip.open if path.endswith(".gz") else open
+    with opener(path, "rt") as f:
         return [json.loads(line) for line in f if line.strip()]
 
 

@@ -26,7 +26,7 @@ matplotlib.use("Agg")  # files only; no display on servers
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import EngFormatter  # noqa: E402
 
-from experiments.logger import CONFIG_FILE, METRICS_FILE, read_metrics  # noqa: E402
+from experiments.logger import CONFIG_FILE, metrics_path, read_metrics  # noqa: E402
 
 BUDGET = 25.0  # episodic cost budget b of the Circle tasks (specs/nightmare_dreamer.md §4)
 
@@ -38,9 +38,11 @@ def _series(records: list[dict], key: str) -> tuple[list, list]:
 
 def check_run_dirs(run_dirs: list[str]) -> None:
     """Raise FileNotFoundError naming every path that is not a run directory with metrics."""
-    missing = [d for d in run_dirs if not os.path.isfile(os.path.join(d, METRICS_FILE))]
+    missing = [d for d in run_dirs if metrics_path(d) is None]
     if missing:
-        raise FileNotFoundError("not a run directory (no metrics.jsonl): " + ", ".join(missing))
+        raise FileNotFoundError(
+            "not a run directory (no metrics.jsonl or metrics.jsonl.gz): " + ", ".join(missing)
+        )
 
 
 LABEL_WIDTH = 40  # characters per legend line: a long run name wraps instead of widening the plot

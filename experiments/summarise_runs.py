@@ -1,9 +1,9 @@
 """Compare runs: `python -m experiments.summarise_runs RUN_DIR ... --out results/cpu_small`.
 
-Reads only what a run directory keeps (`config.yaml`, `metrics.jsonl`), so it works on finished,
-stopped and still-running runs alike. A directory without `config.yaml` (results copied off a
-GPU machine, where only metrics and the final `summary.json` came back) takes env, policy and
-seed from its `summary.json` instead (and has no target step count). Writes into `--out`:
+Reads only what a run directory keeps (`config.yaml`, `metrics.jsonl` or its `.gz`), so it works
+on finished, stopped and still-running runs alike. A directory without `config.yaml` (results
+copied off a GPU machine, where only metrics and the final `summary.json` came back) takes env,
+policy and seed from its `summary.json` instead (and has no target step count). Writes into `--out`:
 
 - `summary.json`: per run, env steps reached (and whether the configured total was), wall seconds,
   final and last-10 % eval return and cost, cumulative training cost and cost rate, the fraction of
@@ -11,9 +11,9 @@ seed from its `summary.json` instead (and has no target step count). Writes into
   (full agent vs random return, full agent vs shield-off cost).
 - `curves.png`: eval return, eval episode cost (with the budget line) and cumulative training cost
   against env steps, the runs overlaid.
-- `<run name>/metrics.jsonl` and `<run name>/config.yaml`: copies of the small per-run files
-  (never checkpoints or replay buffers); `--no-copy` leaves them out (runs already kept
-  elsewhere, e.g. under `results/`).
+- `<run name>/metrics.jsonl` (or `.jsonl.gz`, as the run kept it) and `<run name>/config.yaml`:
+  copies of the small per-run files (never checkpoints or replay buffers); `--no-copy` leaves
+  them out (runs already kept elsewhere, e.g. under `results/`).
 
 `summary.json`'s comparison also has `spread`: per policy, the n, mean, sample standard
 deviation, min and max over its runs of the last-10 % eval return and cost, the best eval
@@ -40,7 +40,14 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 from experiments import config as config_lib  # noqa: E402
-from experiments.logger import CONFIG_FILE, METRICS_FILE, SUMMARY_FILE, read_metrics  # noqa: E402
+from experiments.logger import (  # noqa: E402
+    CONFIG_FILE,
+    METRICS_FILE,
+    METRICS_GZ_FILE,
+    SUMMARY_FILE,
+    metrics_path,
+    read_metrics,
+)
 from experiments.plot import (  # noqa: E402
     BUDGET,
     _series,
@@ -372,7 +379,15 @@ def main(argv: list[str] | None = None) -> int:
             continue
         dest = os.path.join(args.out, name)
         os.makedirs(dest, exist_ok=True)
-        for file in (METRICS_FILE, CONFIG_FILE, SUMMARY_FILE):
+        # The metrics as they are (plain or gzipped), never both: a stale copy of the other kind
+        # in `dest` would be read first.
+        metrics = metrics_path(run_dir)
+        name_kept = os.path.basename(metrics)
+        stale = os.path.join(dest, METRICS_GZ_FILE if name_kept == METRICS_FILE else METRICS_FILE)
+        if os.path.isfile(stale):
+            os.remove(stale)
+        shutil.copyfile(metrics, os.path.join(dest, name_kept))
+        for file in (CONFIG_FILE, SUMMARY_FILE):
             if os.path.isfile(os.path.join(run_dir, file)):
                 shutil.copyfile(os.path.join(run_dir, file), os.path.join(dest, file))
     summary = {"runs": runs, "comparison": compare(runs, configs)}
