@@ -124,6 +124,17 @@
 #   RUNS="point_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=3,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true,agent.behaviour.safe_reward=1.0" \
 #     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
 # or the shield-off pair of seed 2's best run (point_circle1:control with the same overrides).
+# (2026-12-24, eighth session: the safe_reward run above on an H200 (S=1560, start ≈ 170 s);
+# the machine was taken back during `poll`, the run died at 271,360 env steps with 1.85x the
+# pair's training cost: results/point_circle1_seed3_safe_reward_h200_partial/. Not a next
+# candidate. With 732 s left, an H100 ran the 128-env speed candidate above for 470 s
+# (seed=3, eval_every=50000, no late_lookahead): 781 env steps/s against 725 for 64 x 64 (+7.7 %),
+# 1.8x the training cost by 205k: results/point_circle1_seed3_n128_len32_h100_partial/.)
+# Next candidates: the shield-off pair of seed 2's best run (the missing shield-off run at 1e6):
+#   RUNS="point_circle1:control:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=2,eval_actions=both" \
+#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
+# (late_lookahead has no effect without the shield); or a car_circle1 run to 1e6 with the
+# best settings (`car_circle1:shield:` and the seed-3 overrides without safe_reward).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
