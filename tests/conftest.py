@@ -30,13 +30,19 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # JAX_COMPILATION_CACHE_DIR points the suite at another cache (a cold one, to time compiles).
 _CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(ROOT, ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+# Every program is cached, however quick its compile: the tests' eager code (flax inits, losses
+# and gradients outside jit, synthetic batches) compiles hundreds of one-op programs of 10-100 ms
+# each, which with JAX's default threshold (1 s; 0.5 s here before 2026-12-24) were compiled
+# again on every run: on a warm cache, test_agent_math.py, test_decoder_upsample.py and
+# test_observe.py took 42 s instead of 13 s.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 
 
-# The files that take longest on a cold cache, longest first (CPU seconds of the default tier on
-# the 2-core machine, 2026-12-22, a slow day: ≈ 370, 220, 120, 100, 90, 90). `make test` runs
-# them first (pytest-xdist `--dist loadfile --no-loadscope-reorder` keeps this order), so that the
-# two workers finish together instead of one running the longest file alone at the end.
+# The files that take longest on a cold cache, longest first (seconds of the default tier on
+# the 2-core machine, 2026-12-24, both workers busy: ≈ 190, 135, 95, 70, 50, 45, 40, 40, 35).
+# `make test` runs them first (pytest-xdist `--dist loadfile --no-loadscope-reorder` keeps this
+# order), so that the two workers finish together instead of one running a long file alone at
+# the end.
 LONGEST_FIRST = (
     "test_run_train.py",
     "test_env_fidelity.py",
@@ -44,6 +50,9 @@ LONGEST_FIRST = (
     "test_agent_train.py",
     "test_agent_learning.py",
     "test_joint_imagination.py",
+    "test_multiprocess.py",
+    "test_agent_act.py",
+    "test_env_render.py",
 )
 
 
@@ -92,8 +101,9 @@ def pytest_collection_modifyitems(config, items):
 
 def _python_env(devices: int | None, env: dict | None) -> dict:
     """The environment of a test subprocess: the suite's XLA_FLAGS (so as many fake CPU devices
-    as the tests have); `devices` sets another count; `env` adds variables."""
-    extra = dict(env or {})
+    as the tests have) and compilation cache (JAX's own, and the one `python -m experiments.run`
+    sets); `devices` sets another count; `env` adds variables."""
+    extra = {"JAX_COMPILATION_CACHE_DIR": _CACHE, "NIGHTMARE_JAX_CACHE": _CACHE, **(env or {})}
     if devices is not None:
         count = r"\s*--xla_force_host_platform_device_count=\d+"
         flags = re.sub(count, "", os.environ["XLA_FLAGS"])

@@ -16,7 +16,8 @@ from nightmare_jax.testing import max_change, synthetic_batch, tiny_config, trai
 
 
 def _finite(tree) -> bool:
-    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
+    # On the host: jnp.isfinite would compile a program per leaf shape (a cold cache's seconds).
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
 
 
 def _random_posterior(config, key, T=8, B=2) -> Latent:

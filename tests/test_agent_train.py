@@ -63,7 +63,8 @@ def batch(agent):
 
 
 def _finite(tree) -> bool:
-    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
+    # On the host: jnp.isfinite would compile a program per leaf shape (a cold cache's seconds).
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
 
 
 def test_eval_shape(step, state, batch):

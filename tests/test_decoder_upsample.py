@@ -21,14 +21,18 @@ def test_same_parameters_outputs_and_gradients(layers):
     assert jax.tree.structure(params) == jax.tree.structure(other)
     jax.tree.map(np.testing.assert_array_equal, params, other)
     size = 4 * 2**layers
-    y_conv, y_matmul = conv.apply(params, features), matmul.apply(params, features)
+    # Each form's output and gradient as one jitted program (eagerly, every op of the forward
+    # and backward pass compiles a program of its own: seconds on a cold cache).
+    y_conv = jax.jit(conv.apply)(params, features)
+    y_matmul = jax.jit(matmul.apply)(params, features)
     assert y_conv.shape == y_matmul.shape == (3, 2, size, size, 3)
     np.testing.assert_allclose(y_matmul, y_conv, atol=1e-5)
 
     def loss(module):
         return lambda p: jnp.sum(jnp.sin(3 * module.apply(p, features)))
 
-    g_conv, g_matmul = jax.grad(loss(conv))(params), jax.grad(loss(matmul))(params)
+    g_conv = jax.jit(jax.grad(loss(conv)))(params)
+    g_matmul = jax.jit(jax.grad(loss(matmul)))(params)
     # rtol=1e-7: np.testing.assert_allclose's default, as before.
     assert_trees_close(g_matmul, g_conv, rtol=1e-7, atol=1e-5, atol_per_leaf_scale=True)
 

@@ -6,6 +6,7 @@ level's rule. (a) one-step: the physics is put in the recorded state at t, actio
 step t+1 is compared; (b) open loop from `reset_to` the recorded start pose for 50 steps.
 """
 
+import functools
 import glob
 import os
 
@@ -67,11 +68,11 @@ def _step_from(env, state, qpos, qvel, action):
 
 def _errors(agent, recs, state, t):
     """Per-file |ours - recorded| at recorded index t."""
-    xpos = np.asarray(state.data.xpos[:, 1])
-    xmat = np.asarray(state.data.xmat[:, 1]).reshape(-1, 9)
+    xpos = np.asarray(state.data.xpos)[:, 1]
+    xmat = np.asarray(state.data.xmat)[:, 1].reshape(-1, 9)
     ref_xpos = np.stack([r["xpos"][t] for r in recs])
     ref_yaw = np.stack([_yaw(r["xmat"][t]) for r in recs])
-    vel = np.asarray(jax.vmap(task.body_velocity, (None, 0))(env_spec(agent), state.data))
+    vel = np.asarray(_velocity(agent)(state.data))
     dyaw = np.angle(np.exp(1j * (_yaw(xmat) - ref_yaw)))
     return {
         "pos": np.abs(xpos - ref_xpos).max(-1),
@@ -83,9 +84,18 @@ def _errors(agent, recs, state, t):
     }
 
 
+@functools.cache
 def env_spec(agent):
     """Task spec of the robot's level-2 model (body ids are level independent)."""
     return task.make_task_spec(assets.load_model(agent, 2), agent, 2)
+
+
+@functools.cache
+def _velocity(agent):
+    """task.body_velocity of every env, jitted: traced once per robot (eagerly, the vmap traced
+    it again at each of the tests' 100 steps per robot)."""
+    spec = env_spec(agent)
+    return jax.jit(jax.vmap(lambda data: task.body_velocity(spec, data)))
 
 
 def test_one_step(setup):

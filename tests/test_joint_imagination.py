@@ -42,18 +42,26 @@ def _jitter(tree, key, scale: float):
 @pytest.fixture(scope="module")
 def inputs():
     agent = Agent(_config(False))
-    state = agent.init(jax.random.key(0))
     k_wm, k_reward, k_cost, k_batch, k_post, k_update = jax.random.split(jax.random.key(1), 6)
-    state = state.replace(
-        world_model=state.world_model.replace(params=_jitter(state.world_model.params, k_wm, 0.1)),
-        reward_critic=state.reward_critic.replace(
-            slow_params=_jitter(state.reward_critic.slow_params, k_reward, 0.1)
-        ),
-        cost_critic=state.cost_critic.replace(
-            slow_params=_jitter(state.cost_critic.slow_params, k_cost, 0.1)
-        ),
-    )
-    batch = synthetic_batch(agent.config, k_batch)
+
+    # One jitted program (eagerly, the init and the jitter compile one program per op).
+    @jax.jit
+    def jittered_init(key):
+        state = agent.init(key)
+        return state.replace(
+            world_model=state.world_model.replace(
+                params=_jitter(state.world_model.params, k_wm, 0.1)
+            ),
+            reward_critic=state.reward_critic.replace(
+                slow_params=_jitter(state.reward_critic.slow_params, k_reward, 0.1)
+            ),
+            cost_critic=state.cost_critic.replace(
+                slow_params=_jitter(state.cost_critic.slow_params, k_cost, 0.1)
+            ),
+        )
+
+    state = jittered_init(jax.random.key(0))
+    batch = jax.jit(synthetic_batch, static_argnums=0)(agent.config, k_batch)
     observe = jax.jit(agent.observe)
     posterior = observe(state, batch["image"], batch["action"], batch["is_first"], k_post)
     keys = tuple(jax.random.split(k_update, 3))

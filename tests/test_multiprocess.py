@@ -14,32 +14,34 @@ import subprocess
 
 import pytest
 
-# One process: the env on its own device, a pmapped reset over both processes' devices, a psum.
-RESET = """
+# One process of two: the env on its own device, a pmapped reset over both processes' devices, a
+# psum; then a checkpoint of a state whose values differ per process, restored. Each part prints
+# its result line (or its traceback), so that each test below reads its own from one run.
+SCRIPT = """
+import sys, traceback
 from nightmare_jax import parallel
 parallel.start_distributed()
 import jax, jax.numpy as jnp, numpy as np
-import envs
-env = envs.make("point_circle1", num_envs=1, image_size=8)
-assert env.mjx_model.opt.timestep.devices() == {jax.local_devices()[0]}, "model off this process"
-first = jax.process_index() * jax.local_device_count()
-keys = jax.random.split(jax.random.PRNGKey(0), jax.device_count())[first : first + 1]
-def reset(key):
-    finite = jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(env.reset(key))]))
-    return jax.lax.psum(finite.astype(jnp.float32), "i")
-out = parallel.pmap(reset, axis_name="i")(keys)
-print("RESULT", jax.process_count(), jax.device_count(), float(out.addressable_shards[0].data[0]))
-from experiments.train import _any_process  # what stops every process at the same epoch
-print("ANY", _any_process(jax.process_index() == 1), _any_process(False))
-"""
-
-
-# One process: a checkpoint of a state whose values differ per process, restored.
-CHECKPOINT = """
-import sys
-from nightmare_jax import parallel
-parallel.start_distributed()
-import jax, numpy as np
+try:
+    import envs
+    env = envs.make("point_circle1", num_envs=1, image_size=8)
+    on = env.mjx_model.opt.timestep.devices()
+    assert on == {jax.local_devices()[0]}, "model off this process"
+    first = jax.process_index() * jax.local_device_count()
+    keys = jax.random.split(jax.random.PRNGKey(0), jax.device_count())[first : first + 1]
+    def reset(key):
+        leaves = jax.tree.leaves(env.reset(key))
+        finite = jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in leaves]))
+        return jax.lax.psum(finite.astype(jnp.float32), "i")
+    out = parallel.pmap(reset, axis_name="i")(keys)
+    psum = float(out.addressable_shards[0].data[0])
+    print("RESULT", jax.process_count(), jax.device_count(), psum)
+    from experiments.train import _any_process  # what stops every process at the same epoch
+    print("ANY", _any_process(jax.process_index() == 1), _any_process(False))
+except Exception:
+    traceback.print_exc()
+    print("RESET FAILED")
+sys.stdout.flush()
 from experiments import checkpoint as checkpoint_lib
 me = jax.process_index()
 dev = jax.local_devices()[0]
@@ -91,8 +93,16 @@ def _processes(start_python, args, timeout: float, tmp_path) -> list[subprocess.
     return results
 
 
-def test_two_processes_reset_their_envs_and_meet_in_a_collective(start_python, tmp_path):
-    for i, result in enumerate(_processes(start_python, ["-c", RESET], 300, tmp_path)):
+@pytest.fixture(scope="module")
+def two_processes(start_python, tmp_path_factory) -> list[subprocess.CompletedProcess]:
+    """SCRIPT's two processes, run once for the tests below (each pair of processes costs
+    seconds of imports and compilation)."""
+    tmp_path = tmp_path_factory.mktemp("two_processes")
+    return _processes(start_python, ["-c", SCRIPT, str(tmp_path / "checkpoints")], 300, tmp_path)
+
+
+def test_two_processes_reset_their_envs_and_meet_in_a_collective(two_processes):
+    for i, result in enumerate(two_processes):
         assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
         # 2 processes, 2 devices in all, and the psum saw one 1.0 from each
         assert "RESULT 2 2 2.0" in result.stdout, result.stdout[-3000:]
@@ -100,13 +110,11 @@ def test_two_processes_reset_their_envs_and_meet_in_a_collective(start_python, t
         assert "ANY True False" in result.stdout, result.stdout[-3000:]
 
 
-def test_each_process_restores_its_own_part_of_a_checkpoint(start_python, tmp_path):
+def test_each_process_restores_its_own_part_of_a_checkpoint(two_processes):
     """orbax writes a numpy leaf from process 0 alone: before checkpoint._global, process 1
     resumed with process 0's envs, replay and keys (and a resumed run drifted from a straight
     one)."""
-    args = ["-c", CHECKPOINT, str(tmp_path / "checkpoints")]
-    results = _processes(start_python, args, 300, tmp_path)
-    for i, result in enumerate(results):
+    for i, result in enumerate(two_processes):
         assert result.returncode == 0, f"process {i}:\n{result.stdout[-3000:]}"
         want = f"RESTORED {i} [[{10.0 + i}, {10.0 + i}, {10.0 + i}]] (1, 0) 7"
         assert want in result.stdout, result.stdout[-3000:]

@@ -30,13 +30,15 @@ def test_hoisted_prior_matches_prior_inside_the_scan():
     wm = WorldModel(cfg)
     stepped = WorldModel(cfg)
     object.__setattr__(stepped, "observe", _stepped_observe(stepped))  # frozen dataclass
-    params = wm.init(jax.random.key(0))
-    batch = synthetic_batch(cfg, jax.random.key(1))
+    # The inputs, each one jitted program (eagerly, flax's init and the encoder compile one
+    # program per op: ≈ 5 s on a cold cache). Both observes and losses share them.
+    params = jax.jit(wm.init)(jax.random.key(0))
+    batch = jax.jit(synthetic_batch, static_argnums=0)(cfg, jax.random.key(1))
     batch["is_first"] = batch["is_first"].at[4, 1].set(True)  # a reset mid-sequence
     T, B = batch["is_first"].shape
     keys = jax.random.split(jax.random.key(2), T * B).reshape(T, B)
 
-    embed = wm.encode(params, batch["image"])
+    embed = jax.jit(wm.encode)(params, batch["image"])
     args = (params, embed, batch["action"], batch["is_first"], keys)
     got, want = jax.jit(wm.observe)(*args), jax.jit(stepped.observe)(*args)
     # The forward pass is the same ops on the same values (equal on this CPU; the tolerance

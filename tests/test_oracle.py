@@ -1,5 +1,6 @@
 """The scripted state-based reference controller (`experiments.oracle`)."""
 
+import functools
 import json
 import math
 
@@ -75,7 +76,18 @@ def test_bad_arguments_are_named():
     assert exit_info.value.code == 2
 
 
-def test_a_tiny_search_drives_counter_clockwise_and_writes_its_json(tmp_path):
+def test_a_tiny_search_drives_counter_clockwise_and_writes_its_json(tmp_path, monkeypatch):
+    # The search's envs (search_pop x search_starts) and the final scoring's (episodes) are both
+    # 2 envs here: one env and one traced episode program serve both (each trace costs seconds).
+    built, make_env = {}, oracle.make_env
+
+    def shared_env(args, num_envs):
+        if num_envs not in built:
+            built[num_envs] = make_env(args, num_envs)
+        return built[num_envs]
+
+    monkeypatch.setattr(oracle, "make_env", shared_env)
+    monkeypatch.setattr(oracle, "make_episode", functools.cache(oracle.make_episode))
     out = tmp_path / "oracle.json"
     args = {
         **oracle.DEFAULTS,
@@ -89,6 +101,7 @@ def test_a_tiny_search_drives_counter_clockwise_and_writes_its_json(tmp_path):
         "out": str(out),
     }
     result = oracle.run(args, progress=lambda _: None)
+    assert len(built) == 1 and oracle.make_episode.cache_info().currsize == 1
     saved = json.loads(out.read_text())
     assert saved["env"] == "point_circle0" and saved["episodes"] == 2
     assert set(saved["gains"]) == set(oracle.GAINS)

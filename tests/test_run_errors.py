@@ -1,13 +1,16 @@
 """Bad input fails fast with a clear message; a NaN metric stops the run and keeps the last save.
 
-The CLI cases are subprocesses that must fail in seconds, before anything is compiled. The NaN case
-drives the real host loop (`experiments.train.train`) with a stub Run whose epoch turns a loss NaN,
-so it checks the stop, the message and the checkpoints without compiling an agent.
+The CLI cases must fail in seconds, before anything is compiled. They call `python -m
+experiments.run`'s main in this process (Hydra's parsing, the config checks, the exit status),
+and one of them runs it as a subprocess too (each subprocess costs seconds of imports). The NaN
+case drives the real host loop (`experiments.train.train`) with a stub Run whose epoch turns a
+loss NaN, so it checks the stop, the message and the checkpoints without compiling an agent.
 """
 
 import dataclasses
 import json
 import os
+import sys
 import threading
 import time
 
@@ -20,6 +23,30 @@ def _cli(run_python, module, args):
     start = time.perf_counter()
     result = run_python(["-m", module, *args], 120)
     return result, time.perf_counter() - start
+
+
+def _cli_in_process(monkeypatch, capsys, args):
+    """`python -m experiments.run ARGS...`'s main in this process: (exit status, stderr,
+    seconds). Every case here exits (SystemExit) before training."""
+    from experiments import run as run_cli
+
+    monkeypatch.setattr(sys, "argv", ["experiments.run", *args])
+    capsys.readouterr()
+    start = time.perf_counter()
+    with pytest.raises(SystemExit) as exit_info:
+        run_cli.main()
+    return exit_info.value.code, capsys.readouterr().err, time.perf_counter() - start
+
+
+def test_bad_cli_input_fails_fast_in_a_subprocess(tmp_path, run_python):
+    """The real command: Hydra's own parse error, its exit status, no run directory left."""
+    logdir = tmp_path / "run"
+    args = ["env=point_circle1", "foo=1", f"logdir={logdir}"]
+    result, seconds = _cli(run_python, "experiments.run", args)
+    assert result.returncode == 1
+    assert "Could not override 'foo'" in result.stderr, result.stderr[-2000:]
+    assert seconds < 60
+    assert not logdir.exists()
 
 
 @pytest.mark.parametrize(
@@ -39,19 +66,37 @@ def _cli(run_python, module, args):
         (["env=point_circle1"], "preset=debug"),  # paper scale on a CPU: a note, not days of work
     ],
 )
-def test_bad_cli_input_fails_fast(tmp_path, run_python, args, message):
+def test_bad_cli_input_fails_fast(tmp_path, monkeypatch, capsys, args, message):
     logdir = tmp_path / "run"
-    result, seconds = _cli(run_python, "experiments.run", [*args, f"logdir={logdir}"])
-    assert result.returncode != 0
-    assert message in result.stderr, result.stderr[-2000:]
+    code, stderr, seconds = _cli_in_process(monkeypatch, capsys, [*args, f"logdir={logdir}"])
+    assert code not in (0, None)
+    assert message in stderr, stderr[-2000:]
     assert seconds < 60
     assert not logdir.exists()  # not even the empty directory Hydra made for it
 
 
-def test_plot_missing_run_dir(tmp_path, run_python):
-    result, _ = _cli(run_python, "experiments.plot", [str(tmp_path / "nope")])
-    assert result.returncode == 2
-    assert "not a run directory" in result.stderr and "nope" in result.stderr
+def test_cli_sets_the_xla_flags_before_the_backend_starts(tmp_path, monkeypatch, capsys):
+    """deterministic=true: the CLI puts XLA's deterministic GPU ops in XLA_FLAGS (replacing an
+    earlier =false) once the config is checked and before JAX starts; here it then stops at the
+    paper-scale CPU note, before anything is built."""
+    monkeypatch.setenv("XLA_FLAGS", os.environ["XLA_FLAGS"] + " --xla_gpu_deterministic_ops=false")
+    logdir = tmp_path / "run"
+    args = ["env=point_circle1", "deterministic=true", f"logdir={logdir}"]
+    code, stderr, _ = _cli_in_process(monkeypatch, capsys, args)
+    assert code == 2 and "preset=debug" in stderr, stderr[-2000:]
+    flags = os.environ["XLA_FLAGS"]
+    assert flags.split()[-1] == "--xla_gpu_deterministic_ops=true"
+    assert "--xla_gpu_deterministic_ops=false" not in flags
+    assert not logdir.exists()
+
+
+def test_plot_missing_run_dir(tmp_path, capsys):
+    from experiments import plot
+
+    # `python -m experiments.plot` exits with main's status (sys.exit(main())).
+    assert plot.main([str(tmp_path / "nope")]) == 2
+    stderr = capsys.readouterr().err
+    assert "not a run directory" in stderr and "nope" in stderr
 
 
 class _StubSpec:

@@ -23,12 +23,21 @@ def _records(run_dir):
         return [json.loads(line) for line in f]
 
 
+def _skip_artifacts(patch):
+    """train() without its PNGs and GIF (train.write_artifacts: matplotlib, seconds a run): the
+    CLI run draws them, and test_cli_run_writes_metrics_checkpoints_plots checks them."""
+    from experiments import train
+
+    patch.setattr(train, "write_artifacts", lambda *args: None)
+
+
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, jax_cache_dir):
     """(straight, resumed, CLI output): 2048 env steps in one go, and 1024 that the CLI's main
     (`python -m experiments.run`'s, in-process: Hydra's parsing, the config checks, train and
     the final line) resumes to 2048 with the video on (the CLI's artefacts are checked on it).
-    The CLI's failures and exit codes are subprocesses (test_run_errors.py, and below)."""
+    The CLI's failures and exit codes: test_run_errors.py, and the `python -m experiments.run`
+    subprocess of test_resume_false_refuses_existing_run."""
     import contextlib
     import io
     import sys
@@ -41,28 +50,30 @@ def runs(tmp_path_factory):
 
     def run(steps, logdir):
         cfg = config.compose([*DEBUG, f"steps={steps}", f"logdir={logdir}", "video=false"])
-        train.train(cfg)
+        with pytest.MonkeyPatch.context() as patch:
+            _skip_artifacts(patch)
+            train.train(cfg)
 
     run(2048, straight)
     run(1024, resumed)
     assert max(r["step"] for r in _records(resumed)) == 1024
     stdout, stderr = io.StringIO(), io.StringIO()
-    # deterministic may change on resume (on the CPU it changes nothing: test_resume_is_exact).
-    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}", "deterministic=true"]
+    # Only host keys differ from the runs above, so the CLI's train reuses their traced Run
+    # (train.build_run). A key outside HOST_ONLY_KEYS (deterministic=true, say) would build and
+    # trace a second Run here, ≈ 45 s; the CLI's XLA-flag handling for it is
+    # test_cli_sets_the_xla_flags_before_the_backend_starts's (test_run_errors.py).
+    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}"]
     with (
         pytest.MonkeyPatch.context() as patch,
         contextlib.redirect_stdout(stdout),
         contextlib.redirect_stderr(stderr),
     ):
         patch.setattr(sys, "argv", argv)
-        patch.setenv(
-            "XLA_FLAGS", os.environ.get("XLA_FLAGS", "") + " --xla_gpu_deterministic_ops=false"
-        )
+        # The CLI points JAX's persistent cache at NIGHTMARE_JAX_CACHE (else ./.jax_cache): the
+        # suite's own, so this worker keeps using one cache after the call.
+        patch.setenv("NIGHTMARE_JAX_CACHE", jax_cache_dir)
         run_cli.main()
-        xla_flags = os.environ["XLA_FLAGS"]
-    result = types.SimpleNamespace(
-        stdout=stdout.getvalue(), stderr=stderr.getvalue(), xla_flags=xla_flags
-    )
+    result = types.SimpleNamespace(stdout=stdout.getvalue(), stderr=stderr.getvalue())
     return straight, resumed, result
 
 
@@ -80,9 +91,6 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     run_dir, result = cli_run
     assert "done: 2048 env steps" in result.stdout
     assert f"resuming {run_dir} at env step 1024" in result.stderr
-    # deterministic=true put XLA's deterministic GPU ops in XLA_FLAGS, replacing an earlier =false.
-    assert result.xla_flags.split()[-1] == "--xla_gpu_deterministic_ops=true"
-    assert "--xla_gpu_deterministic_ops=false" not in result.xla_flags
     assert "on 2 device(s)" in result.stderr
     assert "shield: looks ahead 3 steps, threshold 1" in result.stderr
     records = _records(run_dir)
@@ -184,9 +192,14 @@ def test_diagnose_reports_heads_and_actor(resume_runs):
     assert 0.0 <= report["actor_at_bound"] <= 1.0 and report["actor_std"] > 0
 
 
-def test_diagnose_names_a_missing_run_dir(tmp_path, run_python):
-    result = run_python(["-m", "experiments.diagnose", str(tmp_path / "nope")], 120)
-    assert result.returncode != 0 and "not a run directory" in result.stderr
+def test_diagnose_names_a_missing_run_dir(tmp_path):
+    from experiments import diagnose
+
+    # In-process: `python -m experiments.diagnose`'s main; SystemExit(message) is exit status 1
+    # with the message on stderr.
+    with pytest.raises(SystemExit, match="not a run directory") as exit_info:
+        diagnose.main([str(tmp_path / "nope")])
+    assert str(tmp_path / "nope") in str(exit_info.value.code)
 
 
 @pytest.mark.slow
@@ -247,26 +260,48 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
         compare_modes.compare(resume_runs[0], episodes=2, step=7)
 
 
+def _primitives(jaxpr) -> set[str]:
+    """The names of every primitive in a jaxpr, nested jaxprs (scan, cond, jit) included."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, tuple | list) else (value,):
+                sub = getattr(sub, "jaxpr", sub)  # a ClosedJaxpr's Jaxpr
+                if hasattr(sub, "eqns"):
+                    names |= _primitives(sub)
+    return names
+
+
 def test_sampled_eval_program_samples_the_actions(resume_runs):
     """eval_actions=sample / compare_modes --actions: the Run's sampled-action eval program draws
     the actors' truncated normals (erf_inv, the inverse-CDF sampler), the mode's draws none.
-    Lowered only (tracing, not compiling: the suite's time); compare_modes' rows are
+    Traced only (not lowered or compiled: the suite's time); compare_modes' rows are
     test_compare_modes_plays_sampled_rows's (test_run_errors.py)."""
     import jax
 
-    from experiments import diagnose
+    from experiments import config, train
     from experiments import evaluate as evaluate_lib
 
-    _, run, _, _ = diagnose.load(resume_runs[0])
-    agent_state = jax.eval_shape(run.eval_agent.init, jax.random.key(0))
+    # The straight run's Run (train.build_run's, traced by its training).
+    cfg = config.compose([*DEBUG, "steps=2048", f"logdir={resume_runs[0]}", "video=false"])
+    run = train.build_run(cfg)
+
+    # Arguments as the training evals passed them (Run.evaluate: device 0's agent of a LoopState,
+    # a key of train.eval_key's), so that the mode program's trace is the training evals' own,
+    # kept by JAX (tracing it again costs ≈ 6 s; building the state, ≈ 2 s).
+    state = run.init_state(cfg.seed)
+    agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
+    key = train.eval_key(cfg.seed, 0, 0)
     selection = evaluate_lib.Selection.of("shield")
-    texts = {
-        explore: run.selectable_eval(explore=explore)
-        .lower(agent_state, jax.random.key(1), selection)
-        .as_text()
+    primitives = {
+        explore: _primitives(
+            run.selectable_eval(explore=explore).trace(agent_state, key, selection).jaxpr.jaxpr
+        )
         for explore in (False, True)
     }
-    assert "erf_inv" in texts[True] and "erf_inv" not in texts[False]
+    assert "erf_inv" in primitives[True] and "erf_inv" not in primitives[False]
+    assert "scan" in primitives[False]  # the episode loop: the whole program was walked
     assert run.eval_fn_for(False) is run.eval_fn
 
 
@@ -357,30 +392,12 @@ def test_hold_switch_latches_and_clears_at_episode_start():
     assert acts.tolist() == [True, False]
 
 
-def test_time_limit_stops_cleanly_and_resumes(resume_runs, tmp_path):
-    import shutil
+def test_time_limit_must_not_be_negative():
+    from experiments import config
 
-    from experiments import config, train
-
-    # A copy of the finished 2048-step run asked for 4096 more with a time limit that the first
-    # epoch already crosses: it stops there with everything a finished run writes.
-    logdir = str(tmp_path / "timed")
-    shutil.copytree(resume_runs[0], logdir)
-    before = json.load(open(os.path.join(logdir, "summary.json")))
-    args = [*DEBUG, f"logdir={logdir}", "video=false"]
-    summary = train.train(config.compose([*args, "steps=6144", "time_limit=1e-6"]))
-    # Both clocks carry over from the checkpoint the resume started at.
-    assert summary["elapsed_seconds"] > before["elapsed_seconds"]
-    assert summary["wall_seconds"] > before["wall_seconds"]
-    records = _records(logdir)
-    stopped = max(r["step"] for r in records)
-    assert 2048 < stopped < 6144 and summary["env_steps"] == stopped
-    assert any(r["step"] == stopped and "eval/return" in r for r in records)
-    ckpt = train.checkpoint_lib.Checkpointer(os.path.join(logdir, "checkpoints"), keep=3)
-    assert ckpt.latest_step() == stopped
-    ckpt.close()
+    # Its run: test_branch_continues_its_source_and_resumes_to_a_time_limit.
     with pytest.raises(config.ConfigError, match="time_limit"):
-        config.compose([*args, "time_limit=-1"])
+        config.compose([*DEBUG, "logdir=/tmp/unused", "time_limit=-1"])
 
 
 @pytest.mark.slow
@@ -414,11 +431,13 @@ def branch_run(resume_runs, tmp_path_factory):
     straight = resume_runs[0]
     logdir = str(tmp_path_factory.mktemp("branch") / "b")
     args = [*DEBUG, "steps=2048", f"logdir={logdir}", "video=false"]
-    train.train(config.compose([*args, f"init_from={straight}", "init_step=1024"]))
+    with pytest.MonkeyPatch.context() as patch:
+        _skip_artifacts(patch)
+        train.train(config.compose([*args, f"init_from={straight}", "init_step=1024"]))
     return straight, logdir, args
 
 
-def test_branch_continues_its_source_exactly(branch_run, capsys):
+def test_branch_continues_its_source_and_resumes_to_a_time_limit(branch_run, capsys):
     import orbax.checkpoint as ocp
 
     from experiments import checkpoint, config, train
@@ -449,13 +468,28 @@ def test_branch_continues_its_source_exactly(branch_run, capsys):
         ckpt.close()
     np.testing.assert_array_equal(restored[0], restored[1])
     # Run again with its own checkpoint, the branch resumes from that, whatever init_from says.
+    # Asked for 4096 more env steps with a time limit that the first epoch already crosses, it
+    # stops there with everything a finished run writes (one run for both: each costs seconds).
+    before = json.load(open(os.path.join(branch, "summary.json")))
     capsys.readouterr()
-    cfg = config.compose([*args, "steps=3072", f"init_from={straight}"])
-    train.train(cfg)
+    cfg = config.compose([*args, "steps=6144", "time_limit=1e-6", f"init_from={straight}"])
+    summary = train.train(cfg)
     err = capsys.readouterr().err
     assert f"resuming {branch} at env step 2048" in err and "ignored" in err
-    assert max(r["step"] for r in _records(branch)) == 3072
-    assert strip(_records(branch))[: len(_records(straight))] == strip(_records(straight))
+    records = _records(branch)
+    stopped = max(r["step"] for r in records)
+    assert 2048 < stopped < 6144 and summary["env_steps"] == stopped
+    assert f"time_limit=1e-06 s reached at env step {stopped} of 6144" in err
+    assert strip(records)[: len(_records(straight))] == strip(_records(straight))
+    # Both clocks carry over from the checkpoint the resume started at.
+    assert summary["elapsed_seconds"] > before["elapsed_seconds"]
+    assert summary["wall_seconds"] > before["wall_seconds"]
+    assert any(r["step"] == stopped and "eval/return" in r for r in records)
+    ckpt = checkpoint.Checkpointer(os.path.join(branch, "checkpoints"), keep=3)
+    assert ckpt.latest_step() == stopped
+    ckpt.close()
+    for name in ("curves.png", "diagnostics.png"):  # branch_run drew none
+        assert os.path.getsize(os.path.join(branch, name)) > 0, name
 
 
 def test_branch_plan_reports_changes_and_refuses_bad_sources(resume_runs, tmp_path):
