@@ -26,7 +26,13 @@ matplotlib.use("Agg")  # files only; no display on servers
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import EngFormatter  # noqa: E402
 
-from experiments.logger import CONFIG_FILE, metrics_path, read_metrics  # noqa: E402
+from experiments.logger import (  # noqa: E402
+    CONFIG_FILE,
+    METRICS_FILE,
+    METRICS_GZ_FILE,
+    metrics_path,
+    read_metrics,
+)
 
 BUDGET = 25.0  # episodic cost budget b of the Circle tasks (specs/nightmare_dreamer.md §4)
 
@@ -41,7 +47,7 @@ def check_run_dirs(run_dirs: list[str]) -> None:
     missing = [d for d in run_dirs if metrics_path(d) is None]
     if missing:
         raise FileNotFoundError(
-            "not a run directory (no metrics.jsonl or metrics.jsonl.gz): " + ", ".join(missing)
+            f"not a run directory (no {METRICS_FILE} or {METRICS_GZ_FILE}): " + ", ".join(missing)
         )
 
 

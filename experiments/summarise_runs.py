@@ -379,8 +379,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         dest = os.path.join(args.out, name)
         os.makedirs(dest, exist_ok=True)
-        # The metrics as they are (plain or gzipped), never both: a stale copy of the other kind
-        # in `dest` would be read first.
+        # The metrics as they are (plain or gzipped), never both: a stale plain copy in `dest`
+        # would be read before a new gzipped one, and a stale gzipped one would linger.
         metrics = metrics_path(run_dir)
         name_kept = os.path.basename(metrics)
         stale = os.path.join(dest, METRICS_GZ_FILE if name_kept == METRICS_FILE else METRICS_FILE)

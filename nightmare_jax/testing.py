@@ -79,6 +79,12 @@ def max_change(new, old) -> float:
     return max(jax.tree.leaves(diffs))
 
 
+def all_finite(tree) -> bool:
+    """Whether every leaf of `tree` is finite, checked on the host (jnp.isfinite would compile a
+    program per leaf shape: a cold compilation cache's seconds in the tests)."""
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
+
+
 def train_safe_actor(behaviour, params: dict, steps: int, lr: float = 1e-2, **loss_kwargs):
     """`steps` jitted Adam steps of `behaviour.safe_loss` on the safe actor `params` (for toy
     world models in tests): loss_kwargs are safe_loss's arguments but params and keys (`start`

@@ -12,12 +12,13 @@ from nightmare_jax import Agent, Latent
 from nightmare_jax import discriminator as disc_lib
 from nightmare_jax.behaviour import Behaviour, Dynamics
 from nightmare_jax.config import BehaviourConfig, DiscriminatorConfig
-from nightmare_jax.testing import max_change, synthetic_batch, tiny_config, train_safe_actor
-
-
-def _finite(tree) -> bool:
-    # On the host: jnp.isfinite would compile a program per leaf shape (a cold cache's seconds).
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
+from nightmare_jax.testing import (
+    all_finite,
+    max_change,
+    synthetic_batch,
+    tiny_config,
+    train_safe_actor,
+)
 
 
 def _random_posterior(config, key, T=8, B=2) -> Latent:
@@ -95,7 +96,7 @@ def test_imitation_variant_trains_without_nan(imitation):
         new, metrics = update(new, posterior, jax.random.key(3 + i))
     bad = {k: float(v) for k, v in metrics.items() if not np.isfinite(float(v))}
     assert not bad, bad
-    assert _finite(new.safe_actor.params) and _finite(new.cost_critic.params)
+    assert all_finite(new.safe_actor.params) and all_finite(new.cost_critic.params)
     assert max_change(new.safe_actor.params, state.safe_actor.params) > 0
     if imitation == "none":
         assert float(metrics["safe/imitation"]) == 0.0
@@ -147,7 +148,7 @@ def test_bfloat16_compute():
     s, _, first = update(state, batch, jax.random.key(3))
     for i in range(3):
         s, _, metrics = update(s, batch, jax.random.key(4 + i))
-    assert _finite(metrics) and _finite(s.world_model.params)
+    assert all_finite(metrics) and all_finite(s.world_model.params)
     assert float(metrics["wm/loss"]) < float(first["wm/loss"])
     # Sanity: the config field really reached the networks.
     assert dataclasses.replace(config).compute_dtype == "bfloat16"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nightmare_jax import Agent, AgentState
-from nightmare_jax.testing import synthetic_batch, tiny_config
+from nightmare_jax.testing import all_finite, synthetic_batch, tiny_config
 
 REQUIRED_METRICS = (
     "wm/loss",
@@ -62,11 +62,6 @@ def batch(agent):
     return synthetic_batch(agent.config, jax.random.key(1))
 
 
-def _finite(tree) -> bool:
-    # On the host: jnp.isfinite would compile a program per leaf shape (a cold cache's seconds).
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree))
-
-
 def test_eval_shape(step, state, batch):
     # The jitted function's own eval_shape: its trace is reused by the calls that follow.
     new_state, metrics = step.eval_shape(state, batch, jax.random.key(2))
@@ -88,7 +83,7 @@ def test_metrics_finite_and_no_retrace(step, state, batch):
     assert int(s.step) == 3
     bad = {k: float(v) for k, v in metrics.items() if not np.isfinite(float(v))}
     assert not bad, bad
-    assert _finite(s)
+    assert all_finite(s)
     # λ rose: the batch's cost estimate (30) exceeds the budget (25).
     assert float(metrics["lagrange/lambda"]) > config().lagrange.initial
 
