@@ -135,6 +135,15 @@
 #     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
 # (late_lookahead has no effect without the shield); or a car_circle1 run to 1e6 with the
 # best settings (`car_circle1:shield:` and the seed-3 overrides without safe_reward).
+# (2026-12-24, ninth session: that shield-off run on an H200, S=1560, `poll 560`, `finish 520`;
+# 1,632 s held: 1,003,520 env steps in 1,399 s of epochs (median 825 env steps/s), eval 59.5 /
+# 197.9, training cost 391,737, 37.9x the full agent's by 957k:
+# results/point_circle1_1e6_seed2_shield_off_h200/.)
+# Next candidate: the car_circle1 run to 1e6 above (no Car run has reached 1e6; 64 envs ran
+# 602-625 env steps/s on an H200, so 1e6 needs ≈ 1,650 s of epochs: S = budget - 150 reaches
+# ≈ 900k-1e6 on an H200, less on an H100):
+#   RUNS="car_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=0,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true" \
+#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
