@@ -70,6 +70,10 @@ class StateMismatch(ValueError):
     """A saved state's arrays do not have the shapes of the state it is restored into."""
 
 
+class TreeMismatch(StateMismatch):
+    """A saved state has other fields or keys than the state it is restored into."""
+
+
 class CheckpointUnreadable(RuntimeError):
     """A checkpoint's files are missing or damaged (not a state of another shape)."""
 
@@ -141,7 +145,7 @@ class Checkpointer:
         """
         try:
             return self._restore(step, template)
-        except StateMismatch:
+        except TreeMismatch:  # a shape mismatch of the same tree is not about optional fields
             present = [f for f in optional if getattr(template, f, None) is not None]
             if not present:
                 raise
@@ -170,7 +174,7 @@ class Checkpointer:
         except ValueError as err:
             message = str(err)
             if "tree structures do not match" in message:  # orbax: a field added or missing
-                raise StateMismatch(message.split("\nIf this mismatch")[0]) from None
+                raise TreeMismatch(message.split("\nIf this mismatch")[0]) from None
             raise self._unreadable(step, message) from None  # e.g. tensorstore's DATA_LOSS
         except OSError as err:  # e.g. a file of the checkpoint missing
             raise self._unreadable(step, str(err)) from None

@@ -621,6 +621,11 @@ def test_restore_starts_optional_fields_fresh_for_older_checkpoints(tmp_path):
     ckpt.save(6, New(a=jnp.ones(3), b={"c": jnp.ones((2, 2))}, extra=jnp.ones(4)), {"step": 6})
     state, meta = ckpt.restore(6, template, optional=("extra",))
     assert meta == {"step": 6} and state.extra.tolist() == [1.0] * 4
+    # ... and a shape that differs there is named as such, not hidden by a retry without it.
+    with pytest.raises(
+        checkpoint.StateMismatch, match=r"differ in shape: \.a: saved \(3,\), here \(4,\)"
+    ):
+        ckpt.restore(6, wrong, optional=("extra",))
     ckpt.close()
     assert loop.FRESH_FIELDS == ("foresight",)
 
