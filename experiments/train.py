@@ -377,6 +377,12 @@ class Run:
         first = jax.process_index() * self.local_devices
         keys = keys[first : first + self.local_devices]
         agent_keys = np.broadcast_to(np.asarray(agent_key), (self.local_devices, 2))
+        return self._init_program(agent_keys, keys)
+
+    @functools.cached_property
+    def _init_program(self):
+        """The pmapped initial state, built once per Run: a fresh closure per call would trace
+        and lower again (≈ 1.5 s per `train` call and resume on the CPU, cache or not)."""
 
         def init(agent_key, key):
             return loop_lib.init_state(
@@ -391,7 +397,7 @@ class Run:
 
         # Same axis name as the epoch's pmap: the mesh axis name is part of the arrays'
         # sharding, and a mismatch makes the epoch function compile a second time.
-        return parallel.pmap(init, axis_name=loop_lib.AXIS)(agent_keys, keys)
+        return parallel.pmap(init, axis_name=loop_lib.AXIS)
 
     def evaluate(
         self,
