@@ -15,6 +15,7 @@ Prints a table and writes JSON (default RUN_DIR/diagnosis.json).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 
@@ -26,6 +27,7 @@ from omegaconf import OmegaConf
 
 from experiments import checkpoint as checkpoint_lib
 from experiments import config as config_lib
+from experiments import export_params as export_lib
 from experiments import loop as loop_lib
 from experiments import replay as replay_lib
 from experiments import train as train_lib
@@ -46,13 +48,18 @@ def _fit(pred: np.ndarray, real: np.ndarray) -> dict:
     )
 
 
-def load(run_dir: str, step: int | None = None):
-    """(cfg, Run, restored LoopState, env step) of a run directory's checkpoint (default latest)."""
+def load(run_dir: str, step: int | None = None, needs_replay: bool = False):
+    """(cfg, Run, restored LoopState, env step) of a run directory's checkpoint (default latest),
+    or of an `experiments.export_params` directory: its agent on a fresh state whose replay
+    buffer is empty and small (a caller that samples the replay says `needs_replay`, and an
+    export is refused)."""
     path = os.path.join(run_dir, train_lib.CONFIG_FILE)
     if not os.path.exists(path):
         raise SystemExit(f"diagnose: {run_dir} has no {train_lib.CONFIG_FILE}: not a run directory")
     with open(path) as f:
         cfg = config_lib.from_dictconfig(OmegaConf.create(yaml.safe_load(f)), logdir=run_dir)
+    if export_lib.is_export(run_dir):
+        return _load_export(run_dir, cfg, step, needs_replay)
     checkpointer = checkpoint_lib.Checkpointer(os.path.join(run_dir, "checkpoints"), 1)
     steps = checkpointer.all_steps()
     problem = None
@@ -70,6 +77,27 @@ def load(run_dir: str, step: int | None = None):
     return cfg, run, state, step
 
 
+def _load_export(export_dir: str, cfg, step: int | None, needs_replay: bool):
+    manifest = export_lib.read_manifest(export_dir)
+    if needs_replay:
+        raise SystemExit(
+            f"diagnose: {export_dir} is a parameter export (experiments.export_params) with no "
+            "replay buffer, which this tool samples: give it the run directory itself"
+        )
+    if step is not None and step != manifest["env_step"]:
+        raise SystemExit(
+            f"diagnose: {export_dir} is an export of env step {manifest['env_step']} only, "
+            f"not {step}"
+        )
+    # The smallest replay the config allows: nothing reads it, and the run's own (500k agent
+    # steps of pixels at the paper's scale) would take gigabytes.
+    cfg = dataclasses.replace(cfg, replay_capacity=cfg.num_envs * cfg.agent.batch_length)
+    run = train_lib.build_run(cfg)
+    state = run.init_state(cfg.seed)
+    agent_state = export_lib.apply(export_dir, manifest, state.agent_state)
+    return cfg, run, state.replace(agent_state=agent_state), manifest["env_step"]
+
+
 def save_report(result: dict, out: str) -> str:
     """Write a diagnostic's JSON report to `out`; returns the path."""
     with open(out, "w") as f:
@@ -79,7 +107,7 @@ def save_report(result: dict, out: str) -> str:
 
 def diagnose(run_dir: str, batches: int = 8, horizon: int = 8) -> dict:
     """The diagnosis of one run directory (see the module docstring)."""
-    cfg, run, state, step = load(run_dir)
+    cfg, run, state, step = load(run_dir, needs_replay=True)
     one = jax.tree.map(lambda x: x[0], state)
     agent = Agent(run.agent.config)
     wm = agent.world_model

@@ -30,7 +30,7 @@ from nightmare_jax.config import BehaviourConfig
 
 def probe(run_dir: str, updates: int, every: int, overrides: dict) -> dict:
     """Eval return/cost of the control actor after 0, every, 2·every, ... frozen-model updates."""
-    cfg, run, state, step = load(run_dir)
+    cfg, run, state, step = load(run_dir, needs_replay=True)
     behaviour = dataclasses.replace(run.agent.config.behaviour, **overrides)
     agent = Agent(dataclasses.replace(run.agent.config, behaviour=behaviour))
     cfg = dataclasses.replace(cfg, policy="control")

@@ -11,6 +11,7 @@ import json
 import os
 import types
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -420,6 +421,62 @@ def test_probe_safety_replays_the_eval_episodes(resume_runs):
     assert 0.0 < report["critic_cut_weight"] < 1.0
     with pytest.raises(SystemExit, match="--modes"):
         probe_safety.main([resume_runs[0], "--modes", "nope"])
+
+
+def test_export_params_carries_the_agent_and_evaluates_alike(resume_runs, tmp_path):
+    """export_params: the trained agent's arrays in checksummed chunks; diagnose.load reads the
+    export as a run directory (same arrays, the dropped decoder fresh, an empty small replay),
+    and its eval plays the run's own episodes to the same figures."""
+    import shutil
+
+    from experiments import diagnose, export_params
+    from experiments import evaluate as evaluate_lib
+
+    source = resume_runs[0]
+    out = str(tmp_path / "export")
+    manifest = export_params.export(source, out, chunk_mib=0.05)  # several chunks
+    assert len(manifest["files"]) > 1 and manifest["env_step"] == 2048
+    assert not any(".opt_state" in name for name in manifest["arrays"])
+    assert not any(name.startswith("world_model.params.decoder.") for name in manifest["arrays"])
+    assert "cost_critic.slow_params.Dense_0.kernel" in manifest["arrays"]
+    cfg, run, state, step = diagnose.load(source)
+    ecfg, erun, estate, estep = diagnose.load(out)
+    assert estep == step and erun is not run
+    assert ecfg.replay_capacity == cfg.num_envs * cfg.agent.batch_length
+    trained = export_params.exported_arrays(jax.tree.map(lambda x: x[0], state.agent_state), ())
+    loaded = export_params.exported_arrays(jax.tree.map(lambda x: x[0], estate.agent_state), ())
+    for name, value in trained.items():
+        same = np.array_equal(value, loaded[name])
+        assert same == (name in manifest["arrays"]), name  # the decoder starts fresh
+    selection = evaluate_lib.Selection.of("shield")
+    cfg = dataclasses.replace(cfg, eval_episodes=cfg.eval_envs)
+    ecfg = dataclasses.replace(ecfg, eval_episodes=ecfg.eval_envs)
+    want, _ = run.evaluate(cfg, state, step, run.selected_eval(selection))
+    got, _ = erun.evaluate(ecfg, estate, estep, erun.selected_eval(selection))
+    for key in ("eval/return", "eval/cost", "eval/safe_frac"):
+        assert got[key] == want[key], key
+    # What it refuses, and what it names.
+    with pytest.raises(SystemExit, match="parameter export"):
+        diagnose.diagnose(out, batches=1, horizon=2)
+    with pytest.raises(SystemExit, match="export of env step 2048 only"):
+        diagnose.load(out, step=1024)
+    with pytest.raises(SystemExit, match="not empty"):
+        export_params.export(source, out)
+    with pytest.raises(SystemExit, match="names no array"):
+        export_params.main([source, str(tmp_path / "e2"), "--drop", "world_model.params.nope"])
+    with pytest.raises(SystemExit, match="over --chunk-mib"):
+        export_params.main([source, str(tmp_path / "e3"), "--chunk-mib", "0.0001"])
+    assert not os.path.exists(tmp_path / "e3") or not os.listdir(tmp_path / "e3")
+    damaged = str(tmp_path / "damaged")
+    shutil.copytree(out, damaged)
+    first = sorted(manifest["files"])[0]
+    with open(os.path.join(damaged, first), "r+b") as f:
+        f.truncate(100)
+    with pytest.raises(SystemExit, match=f"{first} does not match its SHA-256"):
+        diagnose.load(damaged)
+    os.remove(os.path.join(damaged, first))
+    with pytest.raises(SystemExit, match=f"lacks {first}"):
+        diagnose.load(damaged)
 
 
 @pytest.fixture(scope="module")

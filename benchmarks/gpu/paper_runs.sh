@@ -9,6 +9,13 @@
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
+#   bash benchmarks/gpu/paper_runs.sh export           then one run's final agent through
+#                                                      experiments.export_params into
+#                                                      $OUT/<name>_params/ (≈ 59 MiB in 6 files at the
+#                                                      default preset; a call brings back 8 files
+#                                                      and 64 MiB at most, so one run per call:
+#                                                      ONLY=<name> picks it when RUNS has several),
+#                                                      for compare_modes / probe_safety on a CPU
 #   bash benchmarks/gpu/paper_runs.sh probe [WAIT]     then compare_modes and probe_safety on each
 #                                                      run's final checkpoint (JSON to $OUT/<name>/;
 #                                                      CM_ARGS="--actions both" adds compare_modes'
@@ -255,6 +262,18 @@ case $1 in
       timeout --foreground $((limit - SECONDS)) python -m experiments.probe_safety $ROOT/$run \
         --modes safe,control --out $OUT/$name/probe_safety.json 2>&1 | grep -v warp | tail -12
     done ;;
+  export)  # after finish: one run's final checkpoint, its agent only (no replay, no optimiser
+    # state, no decoder), small enough to come back; study it here with
+    # `python -m experiments.compare_modes <name>_params` (docs/training.md, Diagnostics)
+    done_one=
+    for spec in $RUNS; do
+      name=$(name_of "$spec"); run=$(cat $ROOT/$name.current)
+      [ -z "${ONLY:-}" ] || [ "$ONLY" = "$name" ] || continue
+      [ -z "$done_one" ] || { echo "!! $name not exported: one run per call (ONLY=$name)"; continue; }
+      python -m experiments.export_params $ROOT/$run $OUT/${name}_params 2>&1 | grep -v warp | tail -3
+      done_one=1
+    done
+    [ -n "$done_one" ] || { echo "!! no run ${ONLY:+named $ONLY }to export"; exit 1; } ;;
   finish)
     limit=${2:-575}
     while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $limit ]; do sleep 10; done
