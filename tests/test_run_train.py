@@ -434,7 +434,7 @@ def test_export_params_carries_the_agent_and_evaluates_alike(resume_runs, tmp_pa
 
     source = resume_runs[0]
     out = str(tmp_path / "export")
-    manifest = export_params.export(source, out, chunk_mib=0.05)  # several chunks
+    manifest = export_params.export(source, out, chunk_mib=0.01)  # several chunks (≈ 49 KB in all)
     assert len(manifest["files"]) > 1 and manifest["env_step"] == 2048
     assert not any(".opt_state" in name for name in manifest["arrays"])
     assert not any(name.startswith("world_model.params.decoder.") for name in manifest["arrays"])
