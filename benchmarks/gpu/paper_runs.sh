@@ -151,6 +151,10 @@
 # ≈ 900k-1e6 on an H200, less on an H100):
 #   RUNS="car_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=0,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true" \
 #     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
+#   and then, at once (the machine goes back after 30 s idle), `export` for its agent: ≈ 59 MiB
+#   in six files, for compare_modes / probe_safety on a CPU later (no checkpoint of a GPU run
+#   has been studied off its machine before; leave ≈ 90 s of the budget for this call, S =
+#   budget - 240).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
