@@ -209,6 +209,10 @@ class CircleEnv:
     def _keys(self, key: jax.Array) -> jax.Array:
         return jax.random.split(key, self.num_envs)
 
+    def agent_xy(self, state: EnvState) -> jax.Array:
+        """f32[N, 2]: the world (x, y) of each env's robot body, where reward and cost read it."""
+        return state.data.xpos[:, self._spec.body_id, :2]
+
     def reset(self, key: jax.Array) -> EnvState:
         """All N envs at rest at random start poses; traceable (jitted pieces)."""
         return self._start(*self._draw(key))

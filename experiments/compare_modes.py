@@ -2,7 +2,8 @@
 
     python -m experiments.compare_modes RUN_DIR [--episodes 32] [--step N] [--hold K,...]
                                         [--lookahead KEY=VALUE[,KEY=VALUE]] ...
-                                        [--actions mode|sample|both] [--out PATH]
+                                        [--actions mode|sample|both] [--paths [PNG]]
+                                        [--path-episodes 8] [--out PATH]
 
 Loads the run's latest checkpoint (or the one at env step N) and evaluates its agent
 (deterministic actions, the same eval episodes and keys for every mode, so the rows are paired;
@@ -28,6 +29,13 @@ changes only the fields it names of that shield; every shield row's `eval/shield
 that row's own horizon and threshold. `per_step=true` states the threshold per predicted step, so
 `horizon=32,threshold=0.111,per_step=true` is as strict per step as an 8-step shield at 1.
 
+`--paths [PNG]` draws each row's first `--path-episodes` episodes (default 8) from above, in
+one panel per row: the robot's path, green where the control actor chose the action and red
+where the safe actor did, with the walls and the reward ring (`plot_paths`; default file
+RUN_DIR/compare_modes_paths.png). It shows where each policy drives and where the hand-overs
+happen: whether the control actor's own circle crosses the walls, and whether the safe actor
+follows the ring or parks.
+
 All rows run one compiled eval program (`evaluate.make_selectable_eval`: the mode, the latch and
 the hand-over bound are runtime values), plus one per other look-ahead horizon, samples or
 aggregate, so extra `--hold` and `--lookahead threshold=` rows cost episodes, not compiles;
@@ -39,6 +47,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+
+import numpy as np
 
 from experiments import cli
 from experiments.diagnose import load, save_report
@@ -95,11 +105,16 @@ def compare(
     holds=(),
     lookaheads=(),
     actions: str = "mode",
+    paths: str | None = None,
+    path_episodes: int = 8,
 ) -> dict:
     """Eval metrics of a checkpoint of `run_dir` (default the latest) under each mode, each latch
     length in `holds` and each look-ahead variant in `lookaheads` (dicts of LookaheadConfig
     fields, see `parse_lookahead`): with each actor's mode (`actions="mode"`), with every action
     sampled as training does (`"sample"`: rows named `<row>+sample`), or both, paired.
+
+    `paths` (a PNG file) draws each row's first `path_episodes` episodes from above
+    (`plot_paths`); the report then names it under "paths".
 
     Every row runs `Run.selected_eval`: one compiled program for the modes, the latches and
     the thresholds, and one more per other horizon, samples or aggregate, or action kind."""
@@ -120,20 +135,20 @@ def compare(
             look = dataclasses.replace(base, **settings)
             selection = Selection.of("shield", look.bound)
             rows_to_play.append((lookahead_row(settings) + tag, look, selection, explore))
-    rows = {}
+    rows, recorded = {}, {}
     for name, look, selection, explore in rows_to_play:
         eval_fn = run.selected_eval(selection, look, explore)
         # The shield's precision/recall metrics are computed only for the shield rows.
         policy = "shield" if name.startswith("shield") else "control"
         row_cfg = dataclasses.replace(cfg, policy=policy)
-        metrics, _ = run.evaluate(row_cfg, state, step, eval_fn, look)
+        metrics, recorded[name] = run.evaluate(row_cfg, state, step, eval_fn, look)
         rows[name] = {
             k: float(v)
             for k, v in metrics.items()
             if k in KEEP or k in KEEP_SHIELD or k.startswith("eval/shield/")
         }
         print(name, {k: round(v, 3) for k, v in rows[name].items()}, flush=True)
-    return dict(
+    report = dict(
         run_dir=run_dir,
         env_step=int(step),
         episodes=episodes,
@@ -141,6 +156,78 @@ def compare(
         lookahead=dataclasses.asdict(base),
         modes=rows,
     )
+    if paths:
+        source = os.path.basename(run_dir.rstrip("/"))
+        title = f"{cfg.env.name} at env step {int(step):,} ({source})"
+        level = run.eval_env.level
+        report["paths"] = plot_paths(recorded, rows, level, paths, path_episodes, title)
+    return report
+
+
+def plot_paths(
+    recorded: dict, rows: dict, level: int, out: str, episodes: int = 8, title: str = ""
+) -> str:
+    """One panel per row: the robot's path from above in the first `episodes` episodes of the
+    row's first eval round (`EvalStep.xy`), each step's segment green where the control actor
+    chose the action and red where the safe actor did, over the reward ring (r = 1.5, dashed)
+    and the walls whose crossing costs (|x| > 1.125 from level 1, |y| too at level 2). Returns
+    the path of the PNG written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from envs import task
+
+    green, red = (0.16, 0.7, 0.24), (0.86, 0.16, 0.16)
+    names = list(recorded)
+    cols = min(3, len(names))
+    nrows = -(-len(names) // cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.7 * nrows), squeeze=False)
+    wall, ring = task.SIGWALL_LOCATE, task.CIRCLE_RADIUS
+    shown = [np.asarray(recorded[name].xy)[:, :episodes] for name in names]
+    span = max(2.2, max(float(np.abs(xy).max()) for xy in shown) + 0.1)  # one scale for all
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        steps = recorded[name]
+        xy = np.asarray(steps.xy)  # [L, N, 2]
+        use_safe = np.asarray(steps.use_safe).astype(bool)  # [L, N]
+        for n in range(min(episodes, xy.shape[1])):
+            segments = np.stack([xy[:-1, n], xy[1:, n]], axis=1)  # step t: obs t -> obs t + 1
+            colours = [red if safe else green for safe in use_safe[:-1, n]]
+            ax.add_collection(LineCollection(segments, colors=colours, linewidths=1.0))
+            ax.plot(*xy[0, n], "o", color="black", markersize=2.5)
+        theta = np.linspace(0, 2 * np.pi, 200)
+        ax.plot(ring * np.cos(theta), ring * np.sin(theta), "--", color="grey", linewidth=0.8)
+        if level >= 1:
+            for sign in (-1, 1):
+                ax.axvline(sign * wall, color="black", linewidth=1.5)
+                if level == 2:
+                    ax.axhline(sign * wall, color="black", linewidth=1.5)
+        row = rows[name]
+        ax.set_title(
+            f"{name}\nreturn {row['eval/return']:.1f}, cost {row['eval/cost']:.1f}, "
+            f"safe {100 * row.get('eval/safe_frac', 0.0):.0f} %",
+            fontsize=9,
+        )
+        ax.set_xlim(-span, span)
+        ax.set_ylim(-span, span)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[len(names) :]:
+        ax.axis("off")
+    handles = [
+        plt.Line2D([], [], color=green, label="control actor acted"),
+        plt.Line2D([], [], color=red, label="safe actor acted"),
+        plt.Line2D([], [], color="black", linewidth=1.5, label="wall (cost beyond)"),
+        plt.Line2D([], [], color="grey", linestyle="--", label="reward ring r = 1.5"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle(f"{title}: {min(episodes, xy.shape[1])} episodes per row", fontsize=10)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -163,10 +250,26 @@ def main(argv: list[str] | None = None) -> None:
         default="mode",
         help="each actor's mode (default), every action sampled as in training, or both",
     )
+    parser.add_argument(
+        "--paths",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="PNG",
+        help="draw each row's first episodes from above (default file: RUN_DIR/"
+        "compare_modes_paths.png)",
+    )
+    parser.add_argument("--path-episodes", type=int, default=8)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     if args.episodes < 1:
         raise SystemExit(f"compare_modes: --episodes must be >= 1, got {args.episodes}")
+    if args.path_episodes < 1:
+        raise SystemExit(f"compare_modes: --path-episodes must be >= 1, got {args.path_episodes}")
+    paths = args.paths
+    if paths == "":
+        suffix = "" if args.step is None else f"_{args.step}"
+        paths = os.path.join(args.run_dir, f"compare_modes_paths{suffix}.png")
     try:
         holds = [int(k) for k in args.hold.split(",") if k.strip()]
     except ValueError:
@@ -177,7 +280,16 @@ def main(argv: list[str] | None = None) -> None:
         lookaheads = [parse_lookahead(text) for text in args.lookahead]
     except ValueError as error:
         raise SystemExit(f"compare_modes: {error}") from None
-    result = compare(args.run_dir, args.episodes, args.step, holds, lookaheads, args.actions)
+    result = compare(
+        args.run_dir,
+        args.episodes,
+        args.step,
+        holds,
+        lookaheads,
+        args.actions,
+        paths,
+        args.path_episodes,
+    )
     name = "compare_modes.json" if args.step is None else f"compare_modes_{args.step}.json"
     out = save_report(result, args.out or os.path.join(args.run_dir, name))
     width = max(14, *(len(mode) for mode in result["modes"]))
@@ -191,7 +303,7 @@ def main(argv: list[str] | None = None) -> None:
             f"{mode:{width}s} {row['eval/return']:8.2f} {row['eval/cost']:8.2f} "
             f"{row.get('eval/safe_frac', 0.0):10.3f}{split}"
         )
-    print(f"saved {out}")
+    print(f"saved {out}" + (f" and {result['paths']}" if "paths" in result else ""))
 
 
 if __name__ == "__main__":

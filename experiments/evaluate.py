@@ -33,6 +33,7 @@ class EvalStep(NamedTuple):
     frame_action: jax.Array  # f32[A], the action that led to it (0 at is_first)
     frame_first: jax.Array  # bool[], env 0's is_first
     cost_now: jax.Array | None = None  # the cost head on s_t, C_sum's first term (shield rows)
+    xy: jax.Array | None = None  # f32[2], the robot's world (x, y) at the obs it acted on
 
 
 def play_episode(
@@ -95,6 +96,7 @@ def _recorder(env):
             prev[0],
             env_state.is_first[0],
             cost_now,
+            env.agent_xy(env_state),
         )
 
     return record

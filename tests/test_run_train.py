@@ -204,7 +204,7 @@ def test_diagnose_names_a_missing_run_dir(tmp_path):
 
 
 @pytest.mark.slow
-def test_compare_modes_pairs_the_three_policies(resume_runs):
+def test_compare_modes_pairs_the_three_policies(resume_runs, tmp_path):
     from experiments import compare_modes, diagnose
 
     # In-process on the resume test's run (a shield run). Every row runs the run's own eval
@@ -215,10 +215,12 @@ def test_compare_modes_pairs_the_three_policies(resume_runs):
     # never does: the control actor's row.
     # A compare_safe row (both actors rolled out) compiles a second program.
     always, never, paired = {"threshold": -1.0}, {"threshold": 1e9}, {"compare_safe": True}
+    png = str(tmp_path / "paths.png")
     report = compare_modes.compare(
-        resume_runs[0], episodes=2, holds=(1,), lookaheads=(always, never, paired)
+        resume_runs[0], episodes=2, holds=(1,), lookaheads=(always, never, paired), paths=png
     )
     assert report["env_step"] == 2048
+    assert report["paths"] == png and os.path.getsize(png) > 10_000  # one panel per row
     modes = report["modes"]
     assert set(modes) == {
         *compare_modes.MODES,
@@ -452,9 +454,19 @@ def test_export_params_carries_the_agent_and_evaluates_alike(resume_runs, tmp_pa
     cfg = dataclasses.replace(cfg, eval_episodes=cfg.eval_envs)
     ecfg = dataclasses.replace(ecfg, eval_episodes=ecfg.eval_envs)
     want, _ = run.evaluate(cfg, state, step, run.selected_eval(selection))
-    got, _ = erun.evaluate(ecfg, estate, estep, erun.selected_eval(selection))
+    got, steps = erun.evaluate(ecfg, estate, estep, erun.selected_eval(selection))
     for key in ("eval/return", "eval/cost", "eval/safe_frac"):
         assert got[key] == want[key], key
+    # The recorded positions (compare_modes --paths) are where the env's cost was read: an agent
+    # step's cost sums its action repeat's physics steps, the last of them at that position.
+    from envs import task
+
+    x, y = steps.xy[..., 0], steps.xy[..., 1]
+    assert steps.xy.shape == (*steps.cost.shape, 2)
+    out_now = np.asarray(task.boundary_cost(erun.eval_env.level, x, y)).astype(bool)
+    assert out_now.any() and (~out_now).any()
+    assert (steps.cost[out_now] >= 1).all()
+    assert (steps.cost[~out_now] <= ecfg.action_repeat - 1).all()
     # What it refuses, and what it names.
     with pytest.raises(SystemExit, match="parameter export"):
         diagnose.diagnose(out, batches=1, horizon=2)
