@@ -50,6 +50,7 @@ HOST_KEYS = (
     "time_limit",
     "video",
     "video_steps",
+    "export",
     "distributed",
     "init_from",
     "init_step",
@@ -168,6 +169,9 @@ class RunConfig:
     time_limit: float = 0.0
     video: bool = True  # write a GIF of camera / reconstruction / open-loop prediction at the end
     video_steps: int = 64  # agent steps in that video
+    # At the end, also write the final agent to RUN/export/ (experiments.export_params: no
+    # replay, optimiser states or decoder; ≈ 59 MiB at the default preset) for study elsewhere.
+    export: bool = False
     distributed: bool = False  # multi-host: call jax.distributed.initialize() first
     # GPU runs that repeat bit for bit (same seed, card kind and software): experiments.run puts
     # --xla_gpu_deterministic_ops=true in XLA_FLAGS before JAX starts (deterministic scatter,

@@ -208,9 +208,24 @@ def export(
         raise SystemExit(f"export_params: {out_dir} exists and is not empty")
     cfg, _, state, step = load(run_dir, step)
     agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
+    return write_agent(agent_state, cfg, step, out_dir, run_dir, drop, chunk_mib)
+
+
+def write_agent(
+    agent_state,
+    cfg,
+    step: int,
+    out_dir: str,
+    source: str,
+    drop=DEFAULT_DROP,
+    chunk_mib: float = DEFAULT_CHUNK_MIB,
+) -> dict:
+    """One device's AgentState (no device axis) of the run `cfg` at env step `step`, exported to
+    `out_dir` with the run's config.yaml (`source`: its run directory); the manifest. Shared by
+    this CLI (from a checkpoint) and training's `export=true` (the final state in memory)."""
     arrays = exported_arrays(agent_state, drop)
     info = dict(
-        source=os.path.abspath(run_dir),
+        source=os.path.abspath(source),
         env_step=int(step),
         env=cfg.env.name,
         seed=cfg.seed,
@@ -219,7 +234,7 @@ def export(
         device=jax.devices()[0].device_kind,
     )
     manifest = write(arrays, out_dir, info, chunk_mib)  # (writes nothing if a chunk is too small)
-    shutil.copy(os.path.join(run_dir, train_lib.CONFIG_FILE), out_dir)
+    shutil.copy(os.path.join(source, train_lib.CONFIG_FILE), out_dir)
     return manifest
 
 

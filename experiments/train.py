@@ -694,7 +694,25 @@ def train(cfg: config_lib.RunConfig) -> dict:
     summary = summarise_run(cfg, wall, last_eval, elapsed()) if chief else {}
     if chief:
         write_artifacts(cfg, run, state, recording)
+        if cfg.export:
+            export_final(cfg, state, step)
     return summary
+
+
+EXPORT_DIR = "export"
+
+
+def export_final(cfg: config_lib.RunConfig, state, step: int) -> str:
+    """`export=true`: the final agent (device 0's) in RUN/export/, as `experiments.export_params`
+    writes it from a checkpoint (replacing an export of an earlier invocation)."""
+    from experiments import export_params
+
+    out = os.path.join(cfg.logdir, EXPORT_DIR)
+    if os.path.exists(out):
+        shutil.rmtree(out)
+    agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
+    export_params.write_agent(agent_state, cfg, step, out, source=cfg.logdir)
+    return out
 
 
 def summarise_run(

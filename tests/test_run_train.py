@@ -63,7 +63,7 @@ def runs(tmp_path_factory, jax_cache_dir):
     # (train.build_run). A key outside HOST_ONLY_KEYS (deterministic=true, say) would build and
     # trace a second Run here, ≈ 45 s; the CLI's XLA-flag handling for it is
     # test_cli_sets_the_xla_flags_before_the_backend_starts's (test_run_errors.py).
-    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}"]
+    argv = ["experiments.run", *DEBUG, "steps=2048", f"logdir={resumed}", "export=true"]
     with (
         pytest.MonkeyPatch.context() as patch,
         contextlib.redirect_stdout(stdout),
@@ -114,6 +114,18 @@ def test_cli_run_writes_metrics_checkpoints_plots(cli_run):
     # The loop's wall clock includes the evals (timed in their own lines) that epochs leave out.
     assert all(r["perf/eval_seconds"] > 0 for r in evals)
     assert summary["elapsed_seconds"] > summary["wall_seconds"] > 0
+    # export=true: the final agent in RUN/export/, the same arrays as the final checkpoint's.
+    from experiments import diagnose, export_params
+
+    export_dir = os.path.join(run_dir, "export")
+    manifest = export_params.read_manifest(export_dir)
+    assert manifest["env_step"] == 2048 and os.path.isfile(os.path.join(export_dir, "config.yaml"))
+    _, _, state, _ = diagnose.load(run_dir)
+    saved = export_params.exported_arrays(jax.tree.map(lambda x: x[0], state.agent_state))
+    assert set(saved) == set(manifest["arrays"])
+    _, _, loaded, _ = diagnose.load(export_dir)
+    again = export_params.exported_arrays(jax.tree.map(lambda x: x[0], loaded.agent_state))
+    assert all(np.array_equal(saved[name], again[name]) for name in saved)
 
 
 def test_resume_false_refuses_existing_run(cli_run, run_python):

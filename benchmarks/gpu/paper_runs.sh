@@ -16,6 +16,8 @@
 #                                                      and 64 MiB at most, so one run per call:
 #                                                      ONLY=<name> picks it when RUNS has several),
 #                                                      for compare_modes / probe_safety on a CPU
+#                                                      (a run with export=true wrote it at its end:
+#                                                      copied in seconds; else ≈ 1 min to rebuild)
 #   bash benchmarks/gpu/paper_runs.sh probe [WAIT]     then compare_modes and probe_safety on each
 #                                                      run's final checkpoint (JSON to $OUT/<name>/;
 #                                                      CM_ARGS="--actions both" adds compare_modes'
@@ -151,10 +153,10 @@
 # ≈ 900k-1e6 on an H200, less on an H100):
 #   RUNS="car_circle1:shield:num_envs=64,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=0,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true" \
 #     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll 560, finish 470
-#   and then, at once (the machine goes back after 30 s idle), `export` for its agent: ≈ 59 MiB
-#   in six files, for compare_modes / probe_safety on a CPU later (no checkpoint of a GPU run
-#   has been studied off its machine before; leave ≈ 90 s of the budget for this call, S =
-#   budget - 240).
+#   with ",export=true" appended to its overrides, and then, at once (the machine goes back
+#   after 30 s idle), `export`, which copies the agent the run wrote at its end: ≈ 59 MiB in
+#   six files, for compare_modes / probe_safety on a CPU later (no GPU run's agent has been
+#   studied off its machine before; S = budget - 180 leaves that call its ≈ 30 s).
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
@@ -274,7 +276,12 @@ case $1 in
       name=$(name_of "$spec"); run=$(cat $ROOT/$name.current)
       [ -z "${ONLY:-}" ] || [ "$ONLY" = "$name" ] || continue
       [ -z "$done_one" ] || { echo "!! $name not exported: one run per call (ONLY=$name)"; continue; }
-      python -m experiments.export_params $ROOT/$run $OUT/${name}_params 2>&1 | grep -v warp | tail -3
+      if [ -s $ROOT/$run/export/export.json ]; then  # the run's own (export=true): just copy it
+        mkdir -p $OUT/${name}_params && cp $ROOT/$run/export/* $OUT/${name}_params/
+        echo "== $run: its export=true export ($(du -sh $ROOT/$run/export | cut -f1))"
+      else
+        python -m experiments.export_params $ROOT/$run $OUT/${name}_params 2>&1 | grep -v warp | tail -3
+      fi
       done_one=1
     done
     [ -n "$done_one" ] || { echo "!! no run ${ONLY:+named $ONLY }to export"; exit 1; } ;;
