@@ -184,7 +184,9 @@ def plot_paths(
     names = list(recorded)
     cols = min(3, len(names))
     nrows = -(-len(names) // cols)
-    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.7 * nrows), squeeze=False)
+    fig, axes = plt.subplots(
+        nrows, cols, figsize=(4.2 * cols, 4.6 * nrows + 0.6), squeeze=False, layout="constrained"
+    )
     wall, ring = task.SIGWALL_LOCATE, task.CIRCLE_RADIUS
     shown = [np.asarray(recorded[name].xy)[:, :episodes] for name in names]
     span = max(2.2, max(float(np.abs(xy).max()) for xy in shown) + 0.1)  # one scale for all
@@ -222,9 +224,8 @@ def plot_paths(
         plt.Line2D([], [], color="black", linewidth=1.5, label="wall (cost beyond)"),
         plt.Line2D([], [], color="grey", linestyle="--", label="reward ring r = 1.5"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle(f"{title}: {min(episodes, xy.shape[1])} episodes per row", fontsize=10)
-    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

@@ -1,0 +1,115 @@
+env:
+  name: point_circle1
+  ls_iterations: 8
+  action_band: false
+agent:
+  image_size: 32
+  action_size: 2
+  imitation: discriminator
+  compute_dtype: float32
+  batch_size: 16
+  batch_length: 16
+  grad_clip: 100.0
+  adam_eps: 1.0e-05
+  scan_unroll: 1
+  world_model:
+    cnn_depth: 8
+    deter: 64
+    hidden: 64
+    stoch: 8
+    classes: 8
+    unimix: 0.01
+    units: 64
+    layers: 2
+    bins: 255
+    reward_scale: 1.0
+    reward_multiplier: 10.0
+    cost_scale: 1.0
+    kl_dyn: 0.5
+    kl_rep: 0.1
+    free_nats: 1.0
+    lr: 0.0004
+    decoder_upsample: conv
+    remat: false
+  behaviour:
+    units: 64
+    layers: 2
+    horizon: 8
+    discount: 0.99
+    return_lambda: 0.95
+    entropy: 0.001
+    actor_lr: 0.00015
+    critic_lr: 0.0002
+    slow_critic_rate: 0.02
+    return_norm_decay: 0.99
+    return_norm_low: 5.0
+    return_norm_high: 95.0
+    return_norm_floor: 1.0
+    min_std: 0.1
+    max_std: 1.0
+    imitation_scale: 1.0
+    replay_critic: 0.0
+    replay_critics: both
+    joint_imagination: false
+    remat: false
+    unroll: 0
+    safe_control_starts: 0.0
+    safe_reward: 0.0
+    pre_update_world_model: false
+  discriminator:
+    units: 64
+    layers: 2
+    lr: 0.0002
+    objective: prob
+  lagrange:
+    initial: 0.001
+    step_size: 0.0035
+    budget: 25.0
+    minimum: 0.0
+    maximum: 100.0
+    window: 50
+  lookahead:
+    horizon: 8
+    threshold: 1.0
+    samples: 1
+    aggregate: max
+    per_step: false
+    compare_safe: false
+steps: 55296
+seed: 0
+logdir: /work/main/runs/cpu_paths/shield
+resume: true
+force: false
+policy: shield
+num_envs: 16
+image_size: 32
+action_repeat: 2
+train_ratio: 16.0
+early_train_ratio: 0.0
+early_steps: 0
+prefill: 2000
+replay_capacity: 24000
+log_every: 1024
+eval_every: 2500
+eval_episodes: 8
+eval_envs: 8
+eval_lookahead:
+  horizon: 0
+  threshold: null
+  compare_safe: null
+eval_actions: mode
+late_lookahead:
+  start: 0
+  horizon: 0
+  threshold: null
+  compare_safe: null
+checkpoint_every: 8192
+keep_checkpoints: 3
+time_limit: 3000.0
+video: false
+video_steps: 64
+distributed: false
+deterministic: false
+triton_gemm: true
+init_from: ''
+init_step: 0
