@@ -39,6 +39,7 @@ import shutil
 import jax
 import numpy as np
 
+from experiments import checkpoint as checkpoint_lib
 from experiments import train as train_lib
 
 EXPORT_FILE = "export.json"
@@ -180,7 +181,7 @@ def apply(export_dir: str, manifest: dict, agent_state):
     leaves = []
     for name, (_, leaf) in zip(names, paths, strict=True):
         if name not in arrays:
-            leaves.append(leaf)
+            leaves.append(np.asarray(leaf))
             continue
         value = arrays[name]
         if tuple(value.shape) != tuple(leaf.shape[1:]) or value.dtype != leaf.dtype:
@@ -189,7 +190,9 @@ def apply(export_dir: str, manifest: dict, agent_state):
                 f"{leaf.dtype}{list(leaf.shape[1:])} in the agent this config builds"
             )
         leaves.append(np.broadcast_to(value, leaf.shape))
-    return jax.tree_util.tree_unflatten(treedef, leaves)
+    # Placed as a checkpoint restore places its arrays (the template's shardings), so what
+    # follows runs as it does on a restored state.
+    return checkpoint_lib.like(jax.tree_util.tree_unflatten(treedef, leaves), agent_state)
 
 
 def export(
