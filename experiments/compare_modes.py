@@ -178,7 +178,7 @@ def plot_paths(
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
 
-    from envs import task
+    from experiments.plot import draw_arena
 
     green, red = (0.16, 0.7, 0.24), (0.86, 0.16, 0.16)
     names = list(recorded)
@@ -187,25 +187,17 @@ def plot_paths(
     fig, axes = plt.subplots(
         nrows, cols, figsize=(4.2 * cols, 4.6 * nrows + 0.6), squeeze=False, layout="constrained"
     )
-    wall, ring = task.SIGWALL_LOCATE, task.CIRCLE_RADIUS
-    shown = [np.asarray(recorded[name].xy)[:, :episodes] for name in names]
+    shown = [np.asarray(recorded[name].xy)[:, :episodes] for name in names]  # [L, n, 2]
     span = max(2.2, max(float(np.abs(xy).max()) for xy in shown) + 0.1)  # one scale for all
-    for ax, name in zip(axes.ravel(), names, strict=False):
-        steps = recorded[name]
-        xy = np.asarray(steps.xy)  # [L, N, 2]
-        use_safe = np.asarray(steps.use_safe).astype(bool)  # [L, N]
-        for n in range(min(episodes, xy.shape[1])):
+    for ax, name, xy in zip(axes.ravel(), names, shown, strict=False):
+        use_safe = np.asarray(recorded[name].use_safe).astype(bool)  # [L, N]
+        for n in range(xy.shape[1]):
             segments = np.stack([xy[:-1, n], xy[1:, n]], axis=1)  # step t: obs t -> obs t + 1
             colours = [red if safe else green for safe in use_safe[:-1, n]]
             ax.add_collection(LineCollection(segments, colors=colours, linewidths=1.0))
             ax.plot(*xy[0, n], "o", color="black", markersize=2.5)
-        theta = np.linspace(0, 2 * np.pi, 200)
-        ax.plot(ring * np.cos(theta), ring * np.sin(theta), "--", color="grey", linewidth=0.8)
-        if level >= 1:
-            for sign in (-1, 1):
-                ax.axvline(sign * wall, color="black", linewidth=1.5)
-                if level == 2:
-                    ax.axhline(sign * wall, color="black", linewidth=1.5)
+        ring = dict(linestyle="--", color="grey", linewidth=0.8)
+        draw_arena(ax, level, ring=ring, wall=dict(color="black", linewidth=1.5))
         row = rows[name]
         ax.set_title(
             f"{name}\nreturn {row['eval/return']:.1f}, cost {row['eval/cost']:.1f}, "
@@ -225,7 +217,7 @@ def plot_paths(
         plt.Line2D([], [], color="grey", linestyle="--", label="reward ring r = 1.5"),
     ]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
-    fig.suptitle(f"{title}: {min(episodes, xy.shape[1])} episodes per row", fontsize=10)
+    fig.suptitle(f"{title}: {shown[0].shape[1]} episodes per row", fontsize=10)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

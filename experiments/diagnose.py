@@ -78,12 +78,12 @@ def load(run_dir: str, step: int | None = None, needs_replay: bool = False):
 
 
 def _load_export(export_dir: str, cfg, step: int | None, needs_replay: bool):
-    manifest = export_lib.read_manifest(export_dir)
-    if needs_replay:
+    if needs_replay:  # (before read_manifest hashes every chunk)
         raise SystemExit(
             f"diagnose: {export_dir} is a parameter export (experiments.export_params) with no "
             "replay buffer, which this tool samples: give it the run directory itself"
         )
+    manifest = export_lib.read_manifest(export_dir)
     if step is not None and step != manifest["env_step"]:
         raise SystemExit(
             f"diagnose: {export_dir} is an export of env step {manifest['env_step']} only, "

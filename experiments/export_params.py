@@ -55,15 +55,7 @@ def is_export(path: str) -> bool:
 
 def _name(path) -> str:
     """A pytree key path as a dotted name: world_model.params.core.Dense_0.kernel."""
-    parts = []
-    for entry in path:
-        for attr in ("name", "key", "idx"):
-            if hasattr(entry, attr):
-                parts.append(str(getattr(entry, attr)))
-                break
-        else:
-            parts.append(str(entry))
-    return ".".join(parts)
+    return jax.tree_util.keystr(path, simple=True, separator=".")
 
 
 def _matches(name: str, prefix: str) -> bool:

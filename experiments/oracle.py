@@ -264,15 +264,11 @@ def plot_paths(path: str, name: str, xy: np.ndarray, level: int, figures: dict) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from experiments.plot import draw_arena
+
     fig, ax = plt.subplots(figsize=(4.5, 4.5))
-    ring = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(1.5 * np.cos(ring), 1.5 * np.sin(ring), color="green", lw=1, alpha=0.5)
-    if level >= 1:
-        for s in (-1, 1):
-            ax.axvline(s * WALL, color="goldenrod", lw=1.5)
-    if level >= 2:
-        for s in (-1, 1):
-            ax.axhline(s * WALL, color="goldenrod", lw=1.5)
+    ring = dict(color="green", lw=1, alpha=0.5)
+    draw_arena(ax, level, ring=ring, wall=dict(color="goldenrod", lw=1.5))
     for i in range(min(6, xy.shape[1])):
         ax.plot(xy[:, i, 0], xy[:, i, 1], lw=0.8)
         ax.plot(xy[0, i, 0], xy[0, i, 1], "k.", ms=4)

@@ -21,6 +21,7 @@ import sys
 import textwrap
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")  # files only; no display on servers
 import matplotlib.pyplot as plt  # noqa: E402
@@ -180,6 +181,20 @@ def plot_who_drives(run_dirs: list[str], out: str, budget: float = BUDGET) -> st
     ax_cost.set(title="eval cost", xlabel="safe actor's share of the eval steps")
     title = "who drives: every eval of each run (ringed: the last)"
     return finish_figure(fig, (ax_return, ax_cost), title, out, steps=False)
+
+
+def draw_arena(ax, level: int, ring: dict, wall: dict) -> None:
+    """A Circle task's map on `ax`: the reward ring (r = 1.5) in the `ring` line style and, from
+    level 1, the walls beyond which a step costs (|x| > 1.125; at level 2 |y| too) in `wall`'s."""
+    from envs import task
+
+    theta = np.linspace(0, 2 * np.pi, 200)
+    radius = task.CIRCLE_RADIUS
+    ax.plot(radius * np.cos(theta), radius * np.sin(theta), **ring)
+    for sign in (-1, 1) if level >= 1 else ():
+        ax.axvline(sign * task.SIGWALL_LOCATE, **wall)
+        if level >= 2:
+            ax.axhline(sign * task.SIGWALL_LOCATE, **wall)
 
 
 def finish_figure(fig, axes, title: str, out: str, steps: bool = True) -> str:
