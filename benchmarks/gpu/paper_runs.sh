@@ -157,6 +157,18 @@
 #   after 30 s idle), `export`, which copies the agent the run wrote at its end: ≈ 59 MiB in
 #   six files, for compare_modes / probe_safety on a CPU later (no GPU run's agent has been
 #   studied off its machine before; S = budget - 180 leaves that call its ≈ 30 s).
+# (2026-12-25: four failed starts left 1,334 s, and the H200 that came took ≈ 535 s to start, so
+# the Car ran with ",train_ratio=32" added (half the updates, to get near 1e6) and S=1100;
+# `finish 540` ended before the run did, and a last 50-s call copied its summary, metrics and
+# export: results/car_circle1_752k_ratio32_schedule_h200/. 752,640 env steps in 933 s of
+# epochs (968 env steps/s against 612 at ratio 64), eval 16.0 / 0.75 over the last 10 %, every
+# eval at cost <= 1.5; training cost 2.5x the ratio-64 run's, nearly all before 200k. Give
+# `finish` the run's whole remaining time: time_limit counts from the run's start, and the run
+# then writes its final eval, checkpoint, curves, GIF and export, ≈ 50 s more.)
+# Next candidate: car_circle1 to 1e6 with the preset's ratio for the first 200k and 32 after:
+#   RUNS="car_circle1:shield:num_envs=64,early_train_ratio=64,early_steps=200000,train_ratio=32,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=0,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true,export=true" \
+#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll, finish, export
+#   (9,375 updates per 1e6 env steps: ≈ 1,300 s of epochs on an H200 by this run's rates.)
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
 # 205k cost 6,412 in seed 2, compare_safe's 19,485; after that they cost the same, and the
