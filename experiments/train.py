@@ -778,4 +778,6 @@ def write_artifacts(cfg: config_lib.RunConfig, run: Run, state, recording) -> No
     if cfg.video and cfg.policy != "random" and recording is not None:
         agent_state = jax.tree.map(lambda x: x[0], state.agent_state)
         path = os.path.join(cfg.logdir, "agent.gif")
-        video.write_video(run.eval_agent, agent_state, recording, path, cfg.video_steps)
+        video.write_video(
+            run.eval_agent, agent_state, recording, path, cfg.video_steps, run.eval_env.level
+        )

@@ -469,6 +469,15 @@ def test_export_params_carries_the_agent_and_evaluates_alike(resume_runs, tmp_pa
     got, steps = erun.evaluate(ecfg, estate, estep, erun.selected_eval(selection))
     for key in ("eval/return", "eval/cost", "eval/safe_frac"):
         assert got[key] == want[key], key
+    # experiments.video on the export: no decoder, so the camera and the view from above only.
+    import imageio.v2 as imageio
+
+    from experiments import video
+
+    gif, with_model = video.draw(out, str(tmp_path / "agent.gif"), steps=8)
+    shown = imageio.mimread(gif)
+    assert not with_model and 2 <= len(shown) <= 8  # (the GIF writer merges repeated frames)
+    assert shown[0].shape[1] == 2 * (shown[0].shape[0] - 8) + 4  # two square panels, one gap
     # The recorded positions (compare_modes --paths) are where the env's cost was read: an agent
     # step's cost sums its action repeat's physics steps, the last of them at that position.
     from envs import task
