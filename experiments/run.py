@@ -142,6 +142,13 @@ def main(node: DictConfig) -> None:
     ) as err:
         print(f"error: {err}", file=sys.stderr)
         _exit(1, cfg.logdir)
+    except KeyboardInterrupt as err:  # a second Ctrl-C / SIGTERM (the first stops gracefully)
+        print(
+            f"interrupted ({err or 'KeyboardInterrupt'}): the work since the last checkpoint "
+            f"is lost; re-run with logdir={cfg.logdir} to continue from it",
+            file=sys.stderr,
+        )
+        _exit(130, cfg.logdir)
     print(
         f"done: {summary.get('env_steps')} env steps in {summary.get('elapsed_seconds', 0):.0f} s "
         f"({summary.get('wall_seconds', 0):.0f} s of epochs); "

@@ -14,6 +14,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import threading
 import time
@@ -212,6 +213,53 @@ def _any_process(flag: bool) -> bool:
     from jax.experimental import multihost_utils
 
     return bool(np.any(multihost_utils.process_allgather(np.asarray(flag))))
+
+
+STOP_FILE = "STOP"  # RUN/STOP: `touch` it to stop a run after its current epoch
+
+
+class StopRequest:
+    """A graceful stop asked for from outside a running `train`: the first SIGTERM or SIGINT
+    (Ctrl-C), or a file RUN/STOP. The loop asks after each epoch, and a stop then ends the run
+    as its time limit would: final eval, checkpoint, summary, curves, GIF and export. A second
+    signal interrupts at once (KeyboardInterrupt: the work since the last checkpoint is lost).
+    The handlers are installed only in the main thread (signals reach no other), and the old
+    ones are put back on exit. A signal is seen when the current jitted epoch returns."""
+
+    def __init__(self, logdir: str):
+        self.path = os.path.join(logdir, STOP_FILE)
+        self.signal: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous = {}
+
+    def _handle(self, signum, frame) -> None:
+        name = signal.Signals(signum).name
+        if self.signal is not None:
+            self.__exit__()
+            raise KeyboardInterrupt(f"a second {name}: stopping at once")
+        self.signal = name
+        print(
+            f"train: {name}: stopping after this epoch, with a checkpoint (send it again to stop "
+            "at once, losing the work since the last checkpoint)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def reason(self) -> str | None:
+        """What asked for the stop (the signal's name, or the stop file), or None."""
+        if self.signal is not None:
+            return self.signal
+        return self.path if os.path.exists(self.path) else None
 
 
 def _kept(checkpointer) -> str:
@@ -600,7 +648,9 @@ def train(cfg: config_lib.RunConfig) -> dict:
     # look-ahead stage's epoch compiles in another once the first epoch's state exists.
     warmup = run.warm_evals(cfg, state) if step < cfg.steps else EvalWarmup(None)
     late_warmup = None  # the late stage's compilation, started after the first epoch
+    stopper = StopRequest(cfg.logdir)
     try:
+        stopper.__enter__()
         while step < cfg.steps:
             epoch, look = run.epoch_at(step)
             switched = epoch is run.late_epoch and epoch is not last_epoch
@@ -646,7 +696,9 @@ def train(cfg: config_lib.RunConfig) -> dict:
             timed_out = _any_process(
                 bool(cfg.time_limit) and time.perf_counter() - started >= cfg.time_limit
             )
-            last = step >= cfg.steps or timed_out
+            reason = stopper.reason()
+            stopped = _any_process(reason is not None)
+            last = step >= cfg.steps or timed_out or stopped
             if _crossed(before, step, cfg.eval_every) or last:
                 eval_start = time.perf_counter()
                 warmup.wait()
@@ -679,13 +731,21 @@ def train(cfg: config_lib.RunConfig) -> dict:
                         pending.wait()  # re-raises its error
                     raise RuntimeError(f"the {what} compilation failed on another process")
             logger.progress(step)
-            if timed_out and step < cfg.steps:
+            if (timed_out or stopped) and step < cfg.steps:
+                why = (
+                    f"time_limit={cfg.time_limit:g} s reached"
+                    if timed_out
+                    else f"stop asked for ({reason or 'on another process'})"
+                )
                 logger.message(
-                    f"time_limit={cfg.time_limit:g} s reached at env step {step} of {cfg.steps}: "
+                    f"{why} at env step {step} of {cfg.steps}: "
                     f"stopping here (re-run with logdir={cfg.logdir} to continue)"
                 )
                 break
     finally:
+        stopper.__exit__()
+        if chief and os.path.exists(stopper.path):  # honoured: a re-run continues
+            os.remove(stopper.path)
         warmup.join()  # a run that stops early leaves no compile running behind it
         if late_warmup is not None:
             late_warmup.join()

@@ -407,6 +407,75 @@ def test_hold_switch_latches_and_clears_at_episode_start():
     assert acts.tolist() == [True, False]
 
 
+def test_stop_request_takes_one_signal_then_interrupts_and_restores_the_handlers(tmp_path):
+    """StopRequest alone: the first SIGTERM or SIGINT is noted, the second interrupts at once,
+    and the handlers before it are back afterwards; RUN/STOP asks too."""
+    import signal
+
+    from experiments import train
+
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    stopper = train.StopRequest(str(tmp_path))
+    with stopper:
+        assert stopper.reason() is None
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stopper.reason() == "SIGTERM"
+        with pytest.raises(KeyboardInterrupt, match="second SIGINT"):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+    other = train.StopRequest(str(tmp_path))
+    open(os.path.join(tmp_path, train.STOP_FILE), "w").close()
+    assert other.reason() == os.path.join(tmp_path, train.STOP_FILE)
+
+
+def test_a_signal_or_the_stop_file_ends_a_run_as_its_time_limit_would(tmp_path, capsys):
+    """A SIGTERM during training stops the run after that epoch with its final eval, checkpoint
+    and summary; re-run, it continues, and RUN/STOP stops it again one epoch on (then the file
+    is gone, so the next re-run would go on)."""
+    import signal
+
+    from experiments import config, train
+    from experiments.logger import Logger
+
+    logdir = str(tmp_path / "stopped")
+    cfg = config.compose([*DEBUG, "steps=4096", f"logdir={logdir}", "video=false"])
+    write, sent = Logger.write, []
+
+    def write_then_signal(self, record):
+        write(self, record)
+        if not sent and "train/updates" in record:  # the first epoch's line: SIGTERM now
+            sent.append(record["step"])
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    handlers = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with pytest.MonkeyPatch.context() as patch:
+        _skip_artifacts(patch)
+        patch.setattr(Logger, "write", write_then_signal)
+        summary = train.train(cfg)
+    first = sent[0]
+    err = capsys.readouterr().err
+    assert f"stop asked for (SIGTERM) at env step {first} of 4096" in err
+    assert summary["env_steps"] == first < 4096
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == handlers
+    records = _records(logdir)
+    assert any(r["step"] == first and "eval/return" in r for r in records)  # the final eval
+    stop_file = os.path.join(logdir, train.STOP_FILE)
+    open(stop_file, "w").close()
+    with pytest.MonkeyPatch.context() as patch:
+        _skip_artifacts(patch)
+        summary = train.train(cfg)
+    err = capsys.readouterr().err
+    second = summary["env_steps"]
+    assert f"resuming {logdir} at env step {first}" in err
+    assert first < second < 4096 and f"stop asked for ({stop_file}) at env step {second}" in err
+    assert not os.path.exists(stop_file)
+    from experiments import checkpoint
+
+    ckpt = checkpoint.Checkpointer(os.path.join(logdir, "checkpoints"), keep=3)
+    assert ckpt.all_steps() == [first, second]
+    ckpt.close()
+
+
 def test_time_limit_must_not_be_negative():
     from experiments import config
 

@@ -9,6 +9,11 @@
 #   bash benchmarks/gpu/paper_runs.sh poll [WAIT]      copy the metrics so far every 30 s for WAIT s
 #   bash benchmarks/gpu/paper_runs.sh finish [WAIT]    wait (at most WAIT s) for the runs to write
 #                                                      their summary, curves and GIF; copy them
+#   bash benchmarks/gpu/paper_runs.sh stop [WAIT]      or end the runs now, gracefully (RUN/STOP:
+#                                                      the current epoch, then all that finish
+#                                                      waits for: ≈ 45 s after the time limit
+#                                                      of the 2026-12-25 Car run, H200), wait
+#                                                      and copy as finish
 #   bash benchmarks/gpu/paper_runs.sh export           then one run's final agent through
 #                                                      experiments.export_params into
 #                                                      $OUT/<name>_params/ (≈ 59 MiB in 6 files at the
@@ -162,12 +167,14 @@
 # `finish 540` ended before the run did, and a last 50-s call copied its summary, metrics and
 # export: results/car_circle1_752k_ratio32_schedule_h200/. 752,640 env steps in 933 s of
 # epochs (968 env steps/s against 612 at ratio 64), eval 16.0 / 0.75 over the last 10 %, every
-# eval at cost <= 1.5; training cost 2.5x the ratio-64 run's, nearly all before 200k. Give
-# `finish` the run's whole remaining time: time_limit counts from the run's start, and the run
-# then writes its final eval, checkpoint, curves, GIF and export, ≈ 50 s more.)
+# eval at cost <= 1.5; training cost 2.5x the ratio-64 run's, nearly all before 200k.
+# time_limit counts from the run's start, and the run then writes its final eval, checkpoint,
+# curves, GIF and export, ≈ 45 s more. Since then: start with a generous S (the machine's start
+# is unknown beforehand), and end with `stop` (RUN/STOP) when ≈ 120 s of the loan are left.)
 # Next candidate: car_circle1 to 1e6 with the preset's ratio for the first 200k and 32 after:
 #   RUNS="car_circle1:shield:num_envs=64,early_train_ratio=64,early_steps=200000,train_ratio=32,agent.behaviour.joint_imagination=true,agent.scan_unroll=2,eval_every=100000,seed=0,eval_actions=both,late_lookahead.start=200000,late_lookahead.compare_safe=true,eval_lookahead.compare_safe=true,export=true" \
-#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start $S   # then poll, finish, export
+#     BATCH=64 FALLBACK=64 POLL=555 bash benchmarks/gpu/paper_runs.sh start 1500   # then poll,
+#   then `stop 110` (or finish) when ≈ 120 s of the loan are left, then export at once
 #   (9,375 updates per 1e6 env steps: ≈ 1,300 s of epochs on an H200 by this run's rates.)
 # The next candidate (2026-12-23): keep the paper's rule while the safe actor learns and compare
 # the actors after 200k, evaluating with the compare rule throughout (the paper rule's first
@@ -297,6 +304,18 @@ case $1 in
       done_one=1
     done
     [ -n "$done_one" ] || { echo "!! no run ${ONLY:+named $ONLY }to export"; exit 1; } ;;
+  stop)  # end the runs now, gracefully (RUN/STOP, experiments.train.StopRequest): each stops
+    # after its current epoch and writes its final eval, checkpoint, summary, curves, GIF and
+    # (export=true) export, as at its time limit; then waits (at most WAIT s) and copies, as
+    # finish does. With it, `start` can take a generous time limit and the last call of a
+    # loan ends the runs when the loan's time asks for it.
+    for spec in $RUNS; do
+      name=$(name_of "$spec"); run=$(cat $ROOT/$name.current)
+      [ -d $ROOT/$run ] && touch $ROOT/$run/STOP && echo "== $run: asked to stop"
+    done
+    limit=${2:-300}
+    while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $limit ]; do sleep 5; done
+    copy; nvidia-smi --query-gpu=memory.used --format=csv,noheader ;;
   finish)
     limit=${2:-575}
     while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $limit ]; do sleep 10; done
