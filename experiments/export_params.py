@@ -127,9 +127,8 @@ def write(arrays: dict, out_dir: str, info: dict, chunk_mib: float = DEFAULT_CHU
     return manifest
 
 
-def read_manifest(export_dir: str) -> dict:
-    """export.json, with every file it names present and matching its SHA-256 (a file cut short
-    in a transfer is named); raises SystemExit with the problem."""
+def _read(export_dir: str) -> dict:
+    """export.json as written, of this code's format; raises SystemExit with the problem."""
     path = os.path.join(export_dir, EXPORT_FILE)
     try:
         with open(path) as f:
@@ -140,6 +139,20 @@ def read_manifest(export_dir: str) -> dict:
         raise SystemExit(
             f"export_params: {path} has format {manifest.get('format')!r}; this code reads {FORMAT}"
         )
+    return manifest
+
+
+def drops(export_dir: str, part: str) -> bool:
+    """Whether the export left out `part` (a dotted prefix, e.g. world_model.params.decoder),
+    whole or in part: a dropped prefix at, above or under it. Reads export.json alone (its
+    files are checked by read_manifest)."""
+    return any(_matches(part, p) or _matches(p, part) for p in _read(export_dir)["dropped"])
+
+
+def read_manifest(export_dir: str) -> dict:
+    """export.json, with every file it names present and matching its SHA-256 (a file cut short
+    in a transfer is named); raises SystemExit with the problem."""
+    manifest = _read(export_dir)
     for file, digest in manifest["files"].items():
         full = os.path.join(export_dir, file)
         if not os.path.isfile(full):

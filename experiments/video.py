@@ -153,10 +153,8 @@ def draw(run_dir: str, out: str | None = None, steps: int | None = None, step: i
     cfg, run, state, step = diagnose.load(run_dir, step)
     if cfg.policy == "random":
         raise SystemExit(f"video: {run_dir} is a random-action run: there is no agent to draw")
-    decoder = True
-    if export_lib.is_export(run_dir):
-        dropped = export_lib.read_manifest(run_dir)["dropped"]
-        decoder = not any(DECODER.startswith(p) or p.startswith(DECODER) for p in dropped)
+    # (load has checked an export's files; whether it kept the decoder is in export.json)
+    decoder = not (export_lib.is_export(run_dir) and export_lib.drops(run_dir, DECODER))
     one_round = dataclasses.replace(cfg, eval_episodes=cfg.eval_envs)
     _, recording = run.evaluate(one_round, state, step)
     out = out or os.path.join(run_dir, f"agent_{int(step)}.gif")

@@ -226,6 +226,12 @@ launch() {  # env:policy[:overrides] batch
   echo "${name}_b$2" > $ROOT/$name.current
 }
 
+await_runs() {  # LIMIT INTERVAL: wait until no run is left or the call's LIMIT s, polling
+  # every INTERVAL s; then copy what the runs wrote (finish, stop)
+  while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $1 ]; do sleep $2; done
+  copy; nvidia-smi --query-gpu=memory.used --format=csv,noheader
+}
+
 copy() {  # the metrics of every run so far, and the end of its log
   for spec in $RUNS; do
     name=$(name_of "$spec")
@@ -313,11 +319,6 @@ case $1 in
       name=$(name_of "$spec"); run=$(cat $ROOT/$name.current)
       [ -d $ROOT/$run ] && touch $ROOT/$run/STOP && echo "== $run: asked to stop"
     done
-    limit=${2:-300}
-    while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $limit ]; do sleep 5; done
-    copy; nvidia-smi --query-gpu=memory.used --format=csv,noheader ;;
-  finish)
-    limit=${2:-575}
-    while pgrep -f "experiments.run" > /dev/null && [ $SECONDS -lt $limit ]; do sleep 10; done
-    copy; nvidia-smi --query-gpu=memory.used --format=csv,noheader ;;
+    await_runs ${2:-300} 5 ;;
+  finish) await_runs ${2:-575} 10 ;;
 esac
